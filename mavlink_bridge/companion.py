@@ -63,7 +63,8 @@ from controller.stack import ControlStack
 
 from .endpoint import Endpoint, EndpointError, profile_from_env
 from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
-from .signals import StopSignals
+from .events import emit
+from .signals import StopSignals, die_with_parent
 
 if TYPE_CHECKING:
     from sitl.spec import ScenarioSpec
@@ -90,7 +91,9 @@ TLOG_NAME = "companion.tlog"
 
 _PROG = "aismc-sitl companion"
 _HEARTBEAT_PERIOD_S = 1.0
-_HELLO_PERIOD_S = 0.1  # heartbeat period until the vehicle's HEARTBEAT has been heard
+_HELLO_PERIOD_S = 0.1  # heartbeat period until the vehicle's HEARTBEAT has been heard ...
+_HELLO_FIRST_S = 0.005  # ... after a first interval this short, doubled at each hello (a vehicle started
+# together with us is usually listening within a few ms; no need to wait a whole period for it)
 _TICK_PERIOD_S = 1.0  # wall seconds between CSV flushes and --verbose lines
 _ML = mavutil.mavlink
 _POWEROFF = _ML.MAV_STATE_POWEROFF
@@ -514,6 +517,7 @@ class _Companion:
         heard_deadline = now + o.heartbeat_timeout_s
         vehicle_timeout = o.vehicle_timeout_s
         next_heartbeat = now
+        hello = _HELLO_FIRST_S / 2.0
         next_tick = now + _TICK_PERIOD_S
         last_rx = now
         ready_done = False
@@ -524,7 +528,10 @@ class _Companion:
             if now >= next_heartbeat:
                 send(heartbeat)
                 st.heartbeats_sent += 1
-                period = _HEARTBEAT_PERIOD_S if self.heard else _HELLO_PERIOD_S
+                if self.heard:
+                    period = _HEARTBEAT_PERIOD_S
+                else:
+                    period = hello = min(_HELLO_PERIOD_S, hello * 2.0)
                 next_heartbeat += period
                 if next_heartbeat <= now:
                     next_heartbeat = now + period
@@ -805,6 +812,8 @@ def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
 def cmd_companion(args: argparse.Namespace) -> int:
     from sitl.errors import ScenarioError
 
+    die_with_parent()
+
     def fail(code: int, message: str) -> int:
         print(f"{_PROG}: error: {message}", file=sys.stderr, flush=True)
         return code
@@ -822,7 +831,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
         return fail(EXIT_BAD_INPUT, str(exc))
 
     def ready(event: dict[str, Any]) -> None:
-        print(json.dumps(event), flush=True)
+        emit(event)
 
     try:
         result = run_companion(spec, options, ready)
@@ -832,8 +841,8 @@ def cmd_companion(args: argparse.Namespace) -> int:
         return fail(exc.exit_code, str(exc))
     if result.exit_code not in (0, 130):
         fail(result.exit_code, result.message)
-    print(json.dumps({"event": "exit", "exit": result.exit.name.lower(), "exit_code": result.exit_code,
-                      "message": result.message}), flush=True)
+    emit({"event": "exit", "exit": result.exit.name.lower(), "exit_code": result.exit_code,
+          "message": result.message})
     return result.exit_code
 
 

@@ -64,7 +64,8 @@ from pymavlink import mavutil
 
 from .endpoint import Endpoint, EndpointError
 from .link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary
-from .signals import StopSignals
+from .events import emit
+from .signals import StopSignals, die_with_parent
 
 __all__ = [
     "RelayOptions",
@@ -631,6 +632,7 @@ def add_parser(subparsers: Any) -> None:
 def cmd_relay(args: argparse.Namespace) -> int:
     """``aismc-sitl relay``; the exit code. Stdout carries JSON lines only: ``{"event": "ready", ...}`` once
     both endpoints are open and ``{"event": "exit", ...}`` at the end."""
+    die_with_parent()
 
     def fail(message: str) -> int:
         print(f"{_PROG}: error: {message}", file=sys.stderr, flush=True)
@@ -647,14 +649,14 @@ def cmd_relay(args: argparse.Namespace) -> int:
         return fail(str(exc))
 
     def ready(event: dict[str, Any]) -> None:
-        print(json.dumps(event), flush=True)
+        emit(event)
 
     try:
         result = run_relay(link, options, ready)
     except (RelayError, EndpointError, OSError) as exc:
         return fail(str(exc))
-    print(json.dumps({"event": "exit", "exit": result.exit.name.lower(), "exit_code": result.exit_code,
-                      "message": result.message}), flush=True)
+    emit({"event": "exit", "exit": result.exit.name.lower(), "exit_code": result.exit_code,
+          "message": result.message})
     return result.exit_code
 
 

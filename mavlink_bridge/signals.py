@@ -2,17 +2,44 @@
 
 Shared by the processes of the loop (companion, relay): their loops block in ``select`` on their
 sockets, and ``fd`` becomes readable when a signal arrives, so they finish the current step, write
-their logs and exit.
+their logs and exit. :func:`die_with_parent` makes a launcher's child get SIGTERM when the launcher dies.
 """
 
 from __future__ import annotations
 
+import ctypes
+import ctypes.util
+import os
 import signal
 import socket
+import sys
 import threading
 from typing import Any
 
-__all__ = ["StopSignals"]
+__all__ = ["StopSignals", "die_with_parent", "PARENT_PID_ENV"]
+
+PARENT_PID_ENV = "AISMC_SITL_PARENT_PID"  # set by the launcher for its children
+_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+
+
+def die_with_parent() -> bool:
+    """If the launcher started this process (``$AISMC_SITL_PARENT_PID``), have it get SIGTERM when the
+    launcher dies, even by SIGKILL, so that no child is left behind; True if that is armed.
+
+    Linux only (``prctl(PR_SET_PDEATHSIG)``); elsewhere False. If the launcher is already gone when this
+    runs, SIGTERM is sent at once."""
+    want = os.environ.get(PARENT_PID_ENV)
+    if not want or not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
+            return False
+    except (OSError, AttributeError):
+        return False
+    if str(os.getppid()) != want:  # the launcher died before the prctl: nobody will send it
+        os.kill(os.getpid(), signal.SIGTERM)
+    return True
 
 
 class StopSignals:

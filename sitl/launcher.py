@@ -4,7 +4,7 @@
 (``udpout`` to it) as child processes, waits until each has heard the other's HEARTBEAT, lets the run go
 to the end, stops every child cleanly, and merges their logs into the same ``timeseries.csv`` and
 ``summary.json`` as an in-process run, plus ``telemetry.tlog`` (the flight model's view of the whole
-exchange, readable by ``mavlogdump.py`` and MAVExplorer).
+exchange, readable by ``mavlogdump.py`` and MAVExplorer). ``processes.json`` names each child's pid.
 
 The scenario's ``link``: in lockstep and freerun the flight model emulates it in simulated time (a
 lockstep run is then reproducible bit for bit from its seed). In realtime, with a link that is not
@@ -16,8 +16,13 @@ every MAVLink run a flat ``link_observed`` block (:func:`link_observed`) for swe
 
 Failure handling: a child that dies is reported by name with its exit status and the last lines of its
 stderr (``ChildFailed``); what was logged up to then is merged and kept. Ctrl-C stops both children
-and keeps the logs. In lockstep on Linux both children are pinned to one CPU by default: the loop is
-strictly sequential, and a round trip within one core avoids cross-core wake-ups.
+and keeps the logs; a child never outlives the launcher, even a killed one (:mod:`sitl.children`). In
+lockstep on Linux both children are pinned to one CPU by default: the loop is strictly sequential, and a
+round trip within one core avoids cross-core wake-ups.
+
+Children start as forks of the launcher where that is safe (Linux, one thread), else as new Python
+processes (``spawn``, :mod:`sitl.children`); the runs are the same bit for bit, a fork just skips the
+~0.3 s of imports per child.
 """
 
 from __future__ import annotations
@@ -27,7 +32,6 @@ import json
 import math
 import os
 import select
-import signal
 import socket
 import subprocess
 import sys
@@ -42,6 +46,7 @@ import yaml
 
 from mavlink_bridge.link import LinkSpec
 
+from .children import Child, resolve_spawn
 from .runner import (
     CONTROL_COLUMNS,
     VEHICLE_COLUMNS,
@@ -55,7 +60,6 @@ from .spec import ScenarioSpec
 
 __all__ = ["run_mavlink", "merge_logs", "link_observed", "ChildFailed", "free_udp_port", "LauncherOptions"]
 
-STDERR_TAIL_LINES = 15
 _MSG_ATTITUDE = 30  # MAVLink common MAVLINK_MSG_ID_ATTITUDE
 
 
@@ -80,6 +84,7 @@ class LauncherOptions:
     stale_policy: str = "hover"
     stale_timeout_s: float = 0.1
     verbose: bool = False
+    spawn: str = "auto"  # how children start: fork | exec | auto (sitl.children)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -87,72 +92,6 @@ def free_udp_port(host: str = "127.0.0.1") -> int:
     with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as s:
         s.bind((host, 0))
         return s.getsockname()[1]
-
-
-class _Child:
-    """One child process: its stdout read line by line (JSON events), its stderr kept in a file."""
-
-    def __init__(self, name: str, argv: list[str], stderr_path: Path, env: Mapping[str, str]):
-        self.name = name
-        self.argv = argv
-        self.stderr_path = stderr_path
-        self._stderr = open(stderr_path, "w")
-        self.proc = subprocess.Popen(
-            argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr, env=dict(env), text=False
-        )
-        self._buf = b""
-        self.events: list[dict[str, Any]] = []
-
-    def read_events(self, timeout_s: float) -> list[dict[str, Any]]:
-        """JSON lines the child printed within ``timeout_s`` (non-JSON lines are ignored)."""
-        out = []
-        fd = self.proc.stdout.fileno()
-        ready, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
-        if ready:
-            chunk = os.read(fd, 65536)
-            self._buf += chunk
-            *lines, self._buf = self._buf.split(b"\n")
-            for line in lines:
-                try:
-                    event = json.loads(line)
-                except ValueError:
-                    continue
-                if isinstance(event, dict):
-                    out.append(event)
-        self.events.extend(out)
-        return out
-
-    def poll(self) -> int | None:
-        return self.proc.poll()
-
-    def stderr_tail(self) -> str:
-        self._stderr.flush()
-        try:
-            lines = self.stderr_path.read_text(errors="replace").splitlines()
-        except OSError:
-            return ""
-        return "\n".join(lines[-STDERR_TAIL_LINES:])
-
-    def describe_exit(self) -> str:
-        code = self.proc.returncode
-        if code is None:
-            return f"{self.name} is still running"
-        how = f"killed by signal {-code} ({signal.Signals(-code).name})" if code < 0 else f"exit status {code}"
-        tail = self.stderr_tail()
-        return f"{self.name} ({' '.join(self.argv[2:4])}) ended with {how}" + (f"; last stderr lines:\n{tail}" if tail else "")
-
-    def stop(self, grace_s: float = 5.0) -> None:
-        """SIGTERM, then SIGKILL after ``grace_s``; never leaves the process behind."""
-        if self.proc.poll() is None:
-            self.proc.send_signal(signal.SIGTERM)
-            try:
-                self.proc.wait(grace_s)
-            except subprocess.TimeoutExpired:
-                self.proc.kill()
-                self.proc.wait(5.0)
-        self._stderr.close()
-        if self.proc.stdout:
-            self.proc.stdout.close()
 
 
 def _child_env() -> dict[str, str]:
@@ -168,9 +107,13 @@ def run_mavlink(
     out_dir: str | Path | None = None,
     progress: Callable[[float], None] | None = None,
     options: LauncherOptions | None = None,
+    on_started: Callable[[dict[str, int]], None] | None = None,
     **option_fields: Any,
 ) -> RunResult:
-    """Run ``spec`` through the MAVLink loop (see the module docstring); options as keywords or ``options``."""
+    """Run ``spec`` through the MAVLink loop (see the module docstring); options as keywords or ``options``.
+
+    ``on_started`` is called once every child is ready, with their process ids by name (``flight model``,
+    ``companion``, ``relay``): for a supervisor of its own, or a test that injects faults."""
     opts = options or LauncherOptions(**option_fields)
     clock = opts.clock or spec.clock
     if clock not in ("lockstep", "realtime", "freerun"):
@@ -213,23 +156,27 @@ def run_mavlink(
     if opts.verbose:
         comp_argv.append("--verbose")
     env = _child_env()
-    children: list[_Child] = []
+    spawn = resolve_spawn(opts.spawn)
+    children: list[Child] = []
     wall0 = time.perf_counter()
     failure: str | None = None
     interrupted = False
     try:
-        relay: _Child | None = None
+        relay: Child | None = None
         if relay_argv is not None:
             # First, and ready before the others start: a heartbeat sent to a relay not yet listening is lost.
-            relay = _Child("relay", relay_argv, out / "relay.stderr.log", env)
+            relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
             children.append(relay)
             failure = _wait_ready([relay], opts.ready_timeout_s)
         if failure is None:
-            sim = _Child("flight model", sim_argv, out / "sim.stderr.log", env)
+            sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
             children.append(sim)
-            comp = _Child("companion", comp_argv, out / "companion.stderr.log", env)
+            comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
             children.append(comp)
+            _write_processes(out, children)
             failure = _wait_ready([sim, comp], opts.ready_timeout_s)
+        if failure is None and on_started is not None:
+            on_started({c.name: c.pid for c in children})
         if failure is None:
             failure = _supervise(sim, comp, spec, clock, opts, progress, relay)
     except KeyboardInterrupt:
@@ -240,7 +187,8 @@ def run_mavlink(
             child.stop()
     wall = time.perf_counter() - wall0
     codes = {c.name: c.proc.returncode for c in children}
-    result = merge_logs(spec, out, wall_time_s=wall, clock=clock, pinned=pin, children=codes, failure=failure)
+    result = merge_logs(spec, out, wall_time_s=wall, clock=clock, pinned=pin, children=codes,
+                        spawn=spawn, failure=failure)
     if tmp is None:
         result.write(out)  # also on failure: what was logged up to then is kept
     else:
@@ -254,15 +202,29 @@ def run_mavlink(
     return result
 
 
-def _wait_ready(children: list[_Child], timeout_s: float) -> str | None:
-    """Wait for a ``ready`` event from every child; a failure message if one dies or time runs out."""
+def _write_processes(out: Path, children: list[Child]) -> None:
+    """``processes.json``: each child's name, pid, how it was started and its command line (a forked
+    child shows the launcher's command line in ``ps``; its process name is ``aismc-sim`` etc.)."""
+    info = {"launcher_pid": os.getpid(), "children": [
+        {"name": c.name, "pid": c.pid, "spawn": c.spawn, "argv": c.argv[2:]} for c in children]}
+    (out / "processes.json").write_text(json.dumps(info, indent=1) + "\n")
+
+
+def _wait_ready(children: list[Child], timeout_s: float) -> str | None:
+    """Wait for a ``ready`` event from every child; a failure message if one dies or time runs out.
+
+    One ``select`` over every pending child's stdout: a ready report is seen as soon as it is printed."""
     pending = {c.name: c for c in children}
     deadline = time.monotonic() + timeout_s + 5.0
     while pending:
+        by_fd = {c.proc.stdout.fileno(): c for c in pending.values()}
+        readable, _, _ = select.select(list(by_fd), [], [], 0.05)
+        for fd in readable:
+            child = by_fd[fd]
+            if any(e.get("event") == "ready" for e in child.read_events(0.0)):
+                del pending[child.name]
         for name, child in list(pending.items()):
-            if any(e.get("event") == "ready" for e in child.read_events(0.05)):
-                del pending[name]
-            elif child.poll() is not None:
+            if child.poll() is not None:
                 return f"{child.describe_exit()}"
         if time.monotonic() > deadline:
             return f"no ready report from {', '.join(pending)} within {timeout_s:g} s (did the two hear each other's HEARTBEAT?)"
@@ -285,8 +247,8 @@ def _link_section(link: LinkSpec) -> dict[str, Any]:
     return section
 
 
-def _supervise(sim: _Child, comp: _Child, spec: ScenarioSpec, clock: str, opts: LauncherOptions,
-               progress: Callable[[float], None] | None, relay: _Child | None = None) -> str | None:
+def _supervise(sim: Child, comp: Child, spec: ScenarioSpec, clock: str, opts: LauncherOptions,
+               progress: Callable[[float], None] | None, relay: Child | None = None) -> str | None:
     """Until the flight model ends: relay progress, notice a dead child. Returns a failure message or None."""
     if opts.run_timeout_s is not None:
         limit = opts.run_timeout_s

@@ -151,6 +151,8 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env
+from mavlink_bridge.events import emit
+from mavlink_bridge.signals import die_with_parent
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
 from mavlink_bridge.relay import link_to_dict
 from mavlink_bridge.wire import (
@@ -1256,6 +1258,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
     wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
     from .scenario import parse_override
 
+    die_with_parent()
     try:
         if args.resolved_spec:
             if args.scenario or args.set:
@@ -1280,8 +1283,8 @@ def cmd_sim(args: argparse.Namespace) -> int:
                   "'aismc-sitl relay' between the flight model and the companion", file=sys.stderr, flush=True)
         result = serve(
             spec, options,
-            ready=lambda info: print(json.dumps(info), flush=True),
-            progress=lambda t_s, n: print(json.dumps({"event": "progress", "t_s": t_s, "steps": n}), flush=True),
+            ready=emit,
+            progress=lambda t_s, n: emit({"event": "progress", "t_s": t_s, "steps": n}),
         )
     except NoPeerError as exc:
         return _error(str(exc), EXIT_NO_PEER)
@@ -1289,7 +1292,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         return _error(str(exc), EXIT_BAD_INPUT)
     end = {"event": "end", "status": result.summary["status"], "message": result.message,
            "steps": result.summary["steps"], "exit_code": result.exit_code}
-    print(json.dumps(end), flush=True)
+    emit(end)
     return result.exit_code
 
 

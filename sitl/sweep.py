@@ -25,7 +25,8 @@ Out (:func:`run_sweep`, in ``OUT``):
   and ``heatmap_diverged_<controller>.png`` (fraction of finished points that diverged). A ``:`` in the
   controller's name becomes ``-`` in the file name.
 
-Parallelism: by default a :class:`concurrent.futures.ProcessPoolExecutor` (``spawn`` context) over the
+Parallelism: by default a :class:`concurrent.futures.ProcessPoolExecutor` (``fork`` context where that is
+safe, else ``spawn``; the SITL children of a point are forks of its worker, :mod:`sitl.children`) over the
 local cores, at most ``workers`` points in flight, each in a numbered slot; with ``transport="mavlink"``
 slot ``i`` pins both processes of its SITL loop to the i-th usable CPU (modulo their count), so parallel
 lockstep loops do not share a core. With ``scheduler="tcp://HOST:PORT"`` the same :func:`run_point` calls
@@ -302,9 +303,14 @@ _BUSY = False  # a local worker is running a point (read by the SIGTERM handler)
 
 
 def _worker_init() -> None:
-    """Pool worker initializer: SIGTERM during a point unwinds it (its SITL children are stopped)."""
+    """Pool worker initializer: SIGTERM during a point unwinds it (its SITL children are stopped), and
+    what a point's children run is imported once here, so that they start as cheap forks of the worker
+    (:mod:`sitl.children`) instead of each importing numpy and pymavlink again."""
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
+    from .children import preload
+
+    preload()
 
 
 def _on_sigterm(signum: int, frame: Any) -> None:
@@ -704,8 +710,16 @@ def _deadline(f: _Flight) -> float:
 
 
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
-    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=multiprocessing.get_context("spawn"),
-                                  initializer=_worker_init)
+    """Workers forked from this process where that is safe (:func:`sitl.children.fork_is_safe`: they start
+    in milliseconds with everything imported), else spawned (a fresh interpreter each)."""
+    from .children import fork_is_safe, preload
+
+    if fork_is_safe():
+        preload()
+        context = multiprocessing.get_context("fork")
+    else:
+        context = multiprocessing.get_context("spawn")
+    return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
 
 
 def _describe_exit(code: int | None) -> str:

@@ -118,9 +118,9 @@ def test_killed_companion_is_reported_and_logs_kept(tmp_path):
         time.sleep(0.1)
         csv = out / "companion.csv"
         rows = len(csv.read_text().splitlines()) if csv.exists() else 0
-    pids = subprocess.run(["pgrep", "-f", f"companion --connect udpout.*{out}"], capture_output=True, text=True)
-    assert rows >= 20 and pids.stdout.strip(), "the loop never got going"
-    os.kill(int(pids.stdout.split()[0]), signal.SIGKILL)
+    assert rows >= 20, "the loop never got going"
+    pids = {c["name"]: c["pid"] for c in json.loads((out / "processes.json").read_text())["children"]}
+    os.kill(pids["companion"], signal.SIGKILL)
     stdout, stderr = proc.communicate(timeout=60)
     assert proc.returncode == 1, (stdout, stderr)
     assert "companion" in stderr and "signal 9" in stderr
@@ -134,9 +134,16 @@ def test_killed_companion_is_reported_and_logs_kept(tmp_path):
     assert np.all(data["stale_state"][data["t"] > killed_at + 0.2] != 0)
 
 
-def _children_of(out: Path) -> list[str]:
-    found = subprocess.run(["pgrep", "-f", f"--out {out}"], capture_output=True, text=True).stdout.split()
-    return [p for p in found if int(p) != os.getpid()]
+def _children_of(out: Path) -> list[int]:
+    """The launcher's children (``processes.json``) that still exist."""
+    alive = []
+    for child in json.loads((out / "processes.json").read_text())["children"]:
+        try:
+            os.kill(child["pid"], 0)
+        except ProcessLookupError:
+            continue
+        alive.append(child["pid"])
+    return alive
 
 
 def test_ctrl_c_stops_both_children_and_keeps_the_logs(tmp_path):

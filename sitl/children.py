@@ -1,0 +1,253 @@
+"""The launcher's child processes: started by ``exec`` (a new Python) or by ``fork`` (a copy of this one).
+
+Each child runs one ``aismc-sitl`` subcommand (``sim``, ``companion``, ``relay``) in a process of its own,
+talking MAVLink over real sockets; its stdout (JSON event lines) is a pipe the launcher reads, its stderr a
+file beside the logs. The two ways to start one differ only in what the new process costs:
+
+* ``exec``: ``python -m sitl.cli ...`` (:class:`subprocess.Popen`). Every child imports numpy, pymavlink and
+  the project again: about 0.3 s of CPU before its first message, which is most of a short sweep point.
+* ``fork``: ``os.fork()`` and the subcommand's ``main(argv)`` in the copy, which has every module already imported
+  (the sweep's workers import them once, :func:`preload`). Only on Linux, and only from a process with a
+  single thread (forking a process with other threads can copy a lock that one of them holds). The child
+  gets fresh standard streams, default SIGINT/SIGTERM handlers and the launcher's environment, and ends
+  with ``os._exit`` so that nothing of the parent's (atexit handlers, temporary folders) runs twice.
+
+``auto`` is ``fork`` where it is safe and ``exec`` elsewhere. Either way the child dies with the launcher:
+:func:`mavlink_bridge.signals.die_with_parent` (``PR_SET_PDEATHSIG`` on Linux) sends it SIGTERM, which it
+handles like Ctrl-C (logs closed), when the launcher is killed.
+"""
+
+from __future__ import annotations
+
+import io
+import json
+import os
+import select
+import signal
+import subprocess
+import sys
+import threading
+import traceback
+from pathlib import Path
+from typing import Any, Mapping
+
+from mavlink_bridge.signals import PARENT_PID_ENV
+
+__all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "preload", "STDERR_TAIL_LINES"]
+
+STDERR_TAIL_LINES = 15
+SPAWN_MODES = ("auto", "fork", "exec")
+
+
+def fork_is_safe() -> bool:
+    """Linux, ``os.fork`` present, and this process runs one thread only."""
+    return sys.platform.startswith("linux") and hasattr(os, "fork") and threading.active_count() == 1
+
+
+def resolve_spawn(mode: str) -> str:
+    """``auto`` -> ``fork`` or ``exec``; ``fork`` where it is not safe is an error naming why."""
+    if mode not in SPAWN_MODES:
+        raise ValueError(f"spawn: expected one of {', '.join(SPAWN_MODES)}, got {mode!r}")
+    if mode == "auto":
+        return "fork" if fork_is_safe() else "exec"
+    if mode == "fork" and not fork_is_safe():
+        raise ValueError(f"spawn: fork needs Linux and a single-threaded launcher (threads here: {threading.active_count()})")
+    return mode
+
+
+def preload() -> None:
+    """Import what the children run, so that a forked child starts with it already loaded."""
+    import mavlink_bridge.companion  # noqa: F401
+    import mavlink_bridge.relay  # noqa: F401
+    import sitl.cli  # noqa: F401
+    import sitl.mavlink_server  # noqa: F401
+
+
+class ForkedProcess:
+    """The part of :class:`subprocess.Popen` the launcher uses, for a child made by ``os.fork``."""
+
+    def __init__(self, argv: list[str], stderr_fd: int, env: Mapping[str, str]):
+        preload()
+        r, w = os.pipe()
+        for stream in (sys.stdout, sys.stderr):
+            try:
+                stream.flush()  # what is buffered here must not be written twice
+            except (OSError, ValueError):
+                pass
+        pid = os.fork()
+        if pid == 0:  # the child: never returns
+            os.close(r)
+            _child_main(argv, w, stderr_fd, env)
+        os.close(w)
+        self.pid = pid
+        self.args = argv
+        self.returncode: int | None = None
+        self.stdout = open(r, "rb", buffering=0)
+
+    def poll(self) -> int | None:
+        if self.returncode is None:
+            pid, status = os.waitpid(self.pid, os.WNOHANG)
+            if pid == self.pid:
+                self.returncode = os.waitstatus_to_exitcode(status)
+        return self.returncode
+
+    def wait(self, timeout: float | None = None) -> int:
+        """The exit code; :class:`subprocess.TimeoutExpired` if the child is still running after ``timeout``."""
+        if timeout is None:
+            _, status = os.waitpid(self.pid, 0)
+            self.returncode = os.waitstatus_to_exitcode(status)
+            return self.returncode
+        import time
+
+        deadline = time.monotonic() + timeout
+        while self.poll() is None:
+            if time.monotonic() >= deadline:
+                raise subprocess.TimeoutExpired(self.args, timeout)
+            time.sleep(0.005)
+        return self.returncode  # type: ignore[return-value]
+
+    def send_signal(self, signum: int) -> None:
+        if self.poll() is None:
+            os.kill(self.pid, signum)
+
+    def kill(self) -> None:
+        self.send_signal(signal.SIGKILL)
+
+
+def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[str, str]) -> None:
+    """In the forked child: standard streams, signals and environment of a fresh process, then the command."""
+    code = 1
+    try:
+        devnull = os.open(os.devnull, os.O_RDONLY)
+        os.dup2(devnull, 0)
+        os.dup2(stdout_fd, 1)
+        os.dup2(stderr_fd, 2)
+        for fd in (devnull, stdout_fd):
+            os.close(fd)
+        sys.stdin = open(0, "r", closefd=False)
+        sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), line_buffering=True)
+        sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), line_buffering=True, write_through=True)
+        for signum in (signal.SIGINT, signal.SIGTERM):
+            signal.signal(signum, signal.SIG_DFL if signum == signal.SIGTERM else signal.default_int_handler)
+        signal.set_wakeup_fd(-1)
+        _set_process_name(f"aismc-{argv[0]}")
+        os.environ.clear()
+        os.environ.update(env)
+        result = _subcommand_main(argv[0])(argv[1:])
+        code = result if isinstance(result, int) else 0
+    except SystemExit as exc:
+        code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
+    except KeyboardInterrupt:
+        code = 130
+    except BaseException:  # noqa: BLE001 - the child reports everything on its stderr and exits
+        traceback.print_exc()
+        code = 1
+    finally:
+        try:
+            sys.stdout.flush()
+            sys.stderr.flush()
+        finally:
+            os._exit(code)
+
+
+def _set_process_name(name: str) -> None:
+    """The name ``ps``, ``top`` and ``pgrep`` show (Linux ``PR_SET_NAME``, 15 bytes); nothing elsewhere."""
+    try:
+        import ctypes
+        import ctypes.util
+
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
+        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
+    except (OSError, AttributeError):
+        pass
+
+
+def _subcommand_main(name: str) -> Any:
+    """The ``main(argv)`` of one ``aismc-sitl`` subcommand: its own parser only, not all of ``sitl.cli``'s."""
+    if name == "sim":
+        from sitl.mavlink_server import main
+    elif name == "companion":
+        from mavlink_bridge.companion import main
+    elif name == "relay":
+        from mavlink_bridge.relay import main
+    else:
+        from sitl.cli import main
+
+        return lambda rest: main([name, *rest])
+    return main
+
+
+class Child:
+    """One child process: its stdout read line by line (JSON events), its stderr kept in a file.
+
+    ``argv`` is the command line of an ``exec`` child (``python -m sitl.cli SUBCOMMAND ...``); a ``fork``
+    child runs the same command, ``argv[3:]``, in the copy.
+    """
+
+    def __init__(self, name: str, argv: list[str], stderr_path: Path, env: Mapping[str, str], spawn: str = "exec"):
+        self.name = name
+        self.argv = argv
+        self.stderr_path = stderr_path
+        self.spawn = spawn
+        self._stderr = open(stderr_path, "w")
+        env = {**env, PARENT_PID_ENV: str(os.getpid())}
+        if spawn == "fork":
+            self.proc: Any = ForkedProcess(argv[3:], self._stderr.fileno(), env)
+        else:
+            self.proc = subprocess.Popen(
+                argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr, env=dict(env), text=False
+            )
+        self.pid: int = self.proc.pid
+        self._buf = b""
+        self.events: list[dict[str, Any]] = []
+
+    def read_events(self, timeout_s: float) -> list[dict[str, Any]]:
+        """JSON lines the child printed within ``timeout_s`` (non-JSON lines are ignored)."""
+        out = []
+        fd = self.proc.stdout.fileno()
+        ready, _, _ = select.select([fd], [], [], max(0.0, timeout_s))
+        if ready:
+            chunk = os.read(fd, 65536)
+            self._buf += chunk
+            *lines, self._buf = self._buf.split(b"\n")
+            for line in lines:
+                try:
+                    event = json.loads(line)
+                except ValueError:
+                    continue
+                if isinstance(event, dict):
+                    out.append(event)
+        self.events.extend(out)
+        return out
+
+    def poll(self) -> int | None:
+        return self.proc.poll()
+
+    def stderr_tail(self) -> str:
+        self._stderr.flush()
+        try:
+            lines = self.stderr_path.read_text(errors="replace").splitlines()
+        except OSError:
+            return ""
+        return "\n".join(lines[-STDERR_TAIL_LINES:])
+
+    def describe_exit(self) -> str:
+        code = self.proc.returncode
+        if code is None:
+            return f"{self.name} is still running"
+        how = f"killed by signal {-code} ({signal.Signals(-code).name})" if code < 0 else f"exit status {code}"
+        tail = self.stderr_tail()
+        return f"{self.name} ({' '.join(self.argv[2:4])}) ended with {how}" + (f"; last stderr lines:\n{tail}" if tail else "")
+
+    def stop(self, grace_s: float = 5.0) -> None:
+        """SIGTERM, then SIGKILL after ``grace_s``; never leaves the process behind."""
+        if self.proc.poll() is None:
+            self.proc.send_signal(signal.SIGTERM)
+            try:
+                self.proc.wait(grace_s)
+            except subprocess.TimeoutExpired:
+                self.proc.kill()
+                self.proc.wait(5.0)
+        self._stderr.close()
+        if self.proc.stdout:
+            self.proc.stdout.close()
