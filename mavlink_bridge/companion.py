@@ -61,9 +61,10 @@ from pymavlink import mavutil
 from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
-from .endpoint import Endpoint, EndpointError, profile_from_env
+from .endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
 from .events import emit
+from .signing import KEY_ENV, SigningError, load_key
 from .signals import StopSignals, die_with_parent
 
 if TYPE_CHECKING:
@@ -175,6 +176,7 @@ class CompanionOptions:
     verbose: bool = False  # per-second loop statistics on stderr
     out_dir: Path | None = None  # companion.csv, companion_summary.json, companion.tlog
     cpu: int | None = None  # pin this process to one CPU at start (Linux)
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing (never logged)
 
     def __post_init__(self) -> None:
         if not isinstance(self.url, str) or not self.url:
@@ -474,6 +476,8 @@ class _Companion:
             "sources": {f"{k[0]}/{k[1]}": t.as_dict() for k, t in sorted(self.trackers.items())},
             "other_heartbeats": sorted(f"{k[0]}/{k[1]}" for k in self.other_heartbeats),
             "endpoint": dict(endpoint.stats) if endpoint is not None else {},
+            "signing": (endpoint.guard.summary() if endpoint is not None and endpoint.guard is not None
+                        else {"enabled": False}),
             "timing": {
                 "first_sample_s": None if self.first_ms is None else self.first_ms / 1000.0,
                 "last_sample_s": None if self.first_ms is None else self.newest_ms / 1000.0,
@@ -718,7 +722,8 @@ def run_companion(
         files = {"csv": out_dir / CSV_NAME, "summary": out_dir / SUMMARY_NAME, "tlog": out_dir / TLOG_NAME}
     comp = _Companion(spec, options, build_control_stack(spec))
     ep = Endpoint(options.url, options.system_id, options.component_id, tlog_path=files.get("tlog"),
-                  bookkeeping=False)  # LinkStats and the seq trackers are the companion's own counters
+                  bookkeeping=False,  # LinkStats and the seq trackers are the companion's own counters
+                  signing_key=options.signing_key)
     ep.start()
     exit_, message = CompanionExit.CRASHED, ""
     try:
@@ -778,6 +783,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
     p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")
     p.add_argument("--cpu", type=int, help="pin the process to this CPU (Linux)")
+    p.add_argument("--signing-key-file", metavar="FILE",
+                   help=f"MAVLink 2 signing: sign what we send, refuse unsigned, wrongly signed and replayed "
+                        f"frames; the file holds 64 hex digits or a passphrase (or set ${KEY_ENV})")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -826,8 +834,10 @@ def cmd_companion(args: argparse.Namespace) -> int:
             heartbeat_timeout_s=args.heartbeat_timeout, vehicle_timeout_s=args.vehicle_timeout,
             command_filter_bandwidth_rad_s=args.command_filter_bandwidth, live_reference=args.live_reference,
             verbose=args.verbose, out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
+            signing_key=load_key(args.signing_key_file),
         )
-    except (ScenarioError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:
+        warn_if_exposed(_PROG, options.url, options.signing_key is not None)
+    except (ScenarioError, SigningError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:
         return fail(EXIT_BAD_INPUT, str(exc))
 
     def ready(event: dict[str, Any]) -> None:

@@ -14,6 +14,10 @@ CRC), and a received datagram takes the fast path only if it is a run of whole, 
 frames of known ids whose CRCs all check; anything else (garbage, signed or MAVLink 1 frames, STATUSTEXT)
 goes through pymavlink's parser exactly as before. What the caller gets is a genuine pymavlink message
 object either way. Signing, a ``send_callback`` or a MAVLink 1 dialect switch the fast path off.
+
+Signing (``signing_key``, :mod:`mavlink_bridge.signing`): everything sent is signed, and a received frame
+that is unsigned, wrongly signed or a replay never reaches the caller; it is counted in ``stats`` as
+``signing:<reason>`` (and ``signing_refused``), not as bad data.
 """
 
 from __future__ import annotations
@@ -35,7 +39,10 @@ os.environ["MAVLINK20"] = "1"
 
 from pymavlink import mavutil  # noqa: E402
 
-__all__ = ["Endpoint", "EndpointError", "MessageCodec", "parse_url", "profile_from_env", "PROFILE_ENV"]
+from .signing import Guard, enable  # noqa: E402
+
+__all__ = ["Endpoint", "EndpointError", "MessageCodec", "parse_url", "profile_from_env", "PROFILE_ENV", "is_loopback",
+           "warn_if_exposed"]
 
 PROFILE_ENV = "AISMC_SITL_PROFILE_DIR"  # set to a folder: each loop process writes <role>.pstats there
 
@@ -239,6 +246,31 @@ def parse_url(url: str) -> tuple[str, str, int]:
     return scheme, host, port
 
 
+def is_loopback(host: str) -> bool:
+    """``host`` is this machine only (127.0.0.0/8, ::1, localhost)."""
+    import ipaddress
+
+    if host == "localhost":
+        return True
+    try:
+        return ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        return False
+
+
+def warn_if_exposed(prog: str, url: str, signed: bool) -> None:
+    """A warning on stderr when ``url`` listens beyond loopback without signing: anyone on that network
+    could then talk to this process (the addresses are always the user's choice: no default listens there)."""
+    try:
+        scheme, host, _ = parse_url(url)
+    except EndpointError:
+        return
+    if scheme in ("udpin", "tcpin", "udp") and not is_loopback(host) and not signed:
+        print(f"{prog}: warning: listening on {host} beyond loopback without MAVLink signing: anyone who can "
+              f"reach it can send to this process (give --signing-key-file, or listen on 127.0.0.1)",
+              file=sys.stderr, flush=True)
+
+
 def _probe_bind(url: str, scheme: str, host: str, port: int) -> None:
     """pymavlink binds UDP with SO_REUSEADDR, which hides a port already in use: check first, plainly."""
     kind = socket.SOCK_STREAM if scheme == "tcpin" else socket.SOCK_DGRAM
@@ -271,6 +303,8 @@ class Endpoint:
         clock_us: Callable[[], int] | None = None,
         connect_timeout_s: float = 5.0,
         bookkeeping: bool = True,
+        signing_key: bytes | None = None,
+        signing_link_id: int = 0,
     ):
         self.url = url
         self.scheme, self.host, self.port = parse_url(url)
@@ -280,6 +314,9 @@ class Endpoint:
         self.clock_us = clock_us or (lambda: int(time.time() * 1e6))
         self.connect_timeout_s = connect_timeout_s
         self.bookkeeping = bookkeeping
+        self.signing_key = signing_key
+        self.signing_link_id = signing_link_id
+        self.guard: Guard | None = None  # the signature checker, once started with a key
         self.conn: Any = None
         self._tlog: Any = None
         self.stats: Counter[str] = Counter()
@@ -311,6 +348,9 @@ class Endpoint:
         self.conn.mav.robust_parsing = True
         dialect = sys.modules[type(self.conn.mav).__module__]
         self._fast = str(getattr(dialect, "WIRE_PROTOCOL_VERSION", "")) == "2.0"
+        if self.signing_key is not None:
+            self.guard = enable(self.conn.mav, self.signing_key, self.signing_link_id)
+            self._fast = False  # pymavlink signs and parses; our Guard checks the signatures
         self._mavlink_map = getattr(dialect, "mavlink_map", {})
         self._crc = _dialect_crc(dialect) if self._fast else None
         fd = self.conn.fd if getattr(self.conn, "fd", None) is not None else self.conn.port.fileno()
@@ -530,6 +570,10 @@ class Endpoint:
     def _accept(self, msg: Any, out: list[Any], post: bool = True) -> None:
         """Count garbage; pass a valid message to pymavlink's bookkeeping, the tlog and ``out``."""
         mtype = msg.get_type()
+        if mtype == "BAD_DATA" and self.guard is not None and "signature" in str(getattr(msg, "reason", "")):
+            self.stats["signing_refused"] += 1
+            self.stats["signing:" + self.guard.refusal()] += 1
+            return
         if mtype == "BAD_DATA" or mtype.startswith("UNKNOWN"):
             self.stats["bad_data"] += 1
             self.stats["bad_data:" + _reason_key(getattr(msg, "reason", "") or mtype)] += 1

@@ -62,10 +62,11 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from pymavlink import mavutil
 
-from .endpoint import Endpoint, EndpointError
-from .link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary
+from .endpoint import Endpoint, EndpointError, warn_if_exposed
 from .events import emit
+from .link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary
 from .signals import StopSignals, die_with_parent
+from .signing import KEY_ENV, SigningError, enable, load_key
 
 __all__ = [
     "RelayOptions",
@@ -134,6 +135,7 @@ class RelayOptions:
     component_id: int = RELAY_COMPONENT
     verbose: bool = False  # per-second statistics on stderr
     dialect: str = "common"  # pymavlink MAVLink 2 dialect that frames are validated against
+    signing_key: bytes | None = field(default=None, repr=False)  # refuse unauthentic frames, sign our own
 
     def __post_init__(self) -> None:
         if not isinstance(self.dialect, str) or not self.dialect.isidentifier():
@@ -385,11 +387,13 @@ def _dialect(name: str) -> Any:
 
 def _open(url: str, o: RelayOptions, dialect: Any) -> Endpoint:
     """An opened Endpoint whose parser speaks ``dialect`` (the Endpoint itself opens ``common``)."""
-    ep = Endpoint(url, o.system_id, o.component_id).start()
+    ep = Endpoint(url, o.system_id, o.component_id, signing_key=o.signing_key).start()
     if o.dialect != "common":
         conn = ep.conn
         conn.mav = dialect.MAVLink(conn, srcSystem=o.system_id, srcComponent=o.component_id)
         conn.mav.robust_parsing = True
+        if o.signing_key is not None:
+            ep.guard = enable(conn.mav, o.signing_key)
     return ep
 
 
@@ -515,7 +519,8 @@ class _Relay:
             stats = dict(ep.stats) if ep is not None else {}
             garbage = {k.split(":", 1)[1]: v for k, v in stats.items() if k.startswith("bad_data:")}
             sides[name] = {"url": getattr(o, f"{name}_url"), "garbage": stats.get("bad_data", 0),
-                           "garbage_by_reason": garbage, "endpoint": stats}
+                           "garbage_by_reason": garbage, "endpoint": stats,
+                           "signing": ep.guard.summary() if ep is not None and ep.guard is not None else {"enabled": False}}
         return {
             "exit": exit_.name.lower(),
             "exit_code": exit_.exit_code,
@@ -617,6 +622,9 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pymavlink MAVLink 2 dialect the frames are checked against (common, ardupilotmega, all, ...): "
                         "a frame of a message outside it is counted as garbage (unknown_id) and not forwarded")
     p.add_argument("--verbose", action="store_true", help="per-direction statistics on stderr once a second")
+    p.add_argument("--signing-key-file", metavar="FILE",
+                   help=f"MAVLink 2 signing: forward only frames signed with this key (they keep their signatures, "
+                        f"end to end), sign our own HEARTBEAT; 64 hex digits or a passphrase (or set ${KEY_ENV})")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -644,8 +652,11 @@ def cmd_relay(args: argparse.Namespace) -> int:
             a_url=args.a_url, b_url=args.b_url, seed=args.seed, duration_s=args.duration,
             out_dir=Path(args.out) if args.out else None, write_tlog=not args.no_tlog,
             heartbeat=args.heartbeat, system_id=args.sysid, verbose=args.verbose, dialect=args.dialect,
+            signing_key=load_key(args.signing_key_file),
         )
-    except (RelayError, ValueError, TypeError) as exc:
+        for url in (options.a_url, options.b_url):
+            warn_if_exposed(_PROG, url, options.signing_key is not None)
+    except (RelayError, SigningError, ValueError, TypeError) as exc:
         return fail(str(exc))
 
     def ready(event: dict[str, Any]) -> None:

@@ -13,6 +13,8 @@ import time
 from pathlib import Path
 from typing import Callable, Sequence
 
+from mavlink_bridge.signing import SigningError
+
 from .compare import DEFAULT_CONTROLLERS
 from .errors import ScenarioError
 from .launcher import ChildFailed
@@ -78,6 +80,10 @@ def _add_transport(p: argparse.ArgumentParser, default: str) -> None:
     g.add_argument("--stale-policy", choices=("hold", "hover", "cut"), default="hover",
                    help="what the flight model does when rotor commands stop coming")
     g.add_argument("--verbose", action="store_true", help="the companion prints per-second loop statistics")
+    g.add_argument("--signing", action="store_true",
+                   help="MAVLink 2 signing between the processes with a fresh random key for the run")
+    g.add_argument("--signing-key-file", metavar="FILE",
+                   help="MAVLink 2 signing with this key (64 hex digits or a passphrase; implies --signing)")
 
 
 def _transport_options(args: argparse.Namespace) -> dict:
@@ -89,6 +95,8 @@ def _transport_options(args: argparse.Namespace) -> dict:
         "pin_cpu": {"auto": None, "yes": True, "no": False}[args.pin_cpu],
         "stale_policy": args.stale_policy,
         "verbose": args.verbose,
+        "signing": args.signing,
+        "signing_key_file": args.signing_key_file,
     }
 
 
@@ -194,7 +202,7 @@ def main(argv: Sequence[str] | None = None) -> int:
     except ScenarioError as exc:
         print(f"aismc-sitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
-    except FileNotFoundError as exc:
+    except (FileNotFoundError, SigningError) as exc:
         print(f"aismc-sitl: error: {exc}", file=sys.stderr)
         return EXIT_BAD_INPUT
     except ChildFailed as exc:

@@ -20,6 +20,12 @@ and keeps the logs; a child never outlives the launcher, even a killed one (:mod
 lockstep on Linux both children are pinned to one CPU by default: the loop is strictly sequential, and a
 round trip within one core avoids cross-core wake-ups.
 
+Who may command the vehicle: the flight model gets ``--allow 1:191`` (the companion's ids), so a stranger's
+rotor commands are refused even if it sends a HEARTBEAT first. With ``signing`` (a fresh random key per
+run) or ``signing_key_file``, every frame between the children is MAVLink 2 signed and unsigned, wrongly
+signed or replayed frames are refused (:mod:`mavlink_bridge.signing`); the key reaches the children in
+their environment, never on a command line or in a log.
+
 Children start as forks of the launcher where that is safe (Linux, one thread), else as new Python
 processes (``spawn``, :mod:`sitl.children`); the runs are the same bit for bit, a fork just skips the
 ~0.3 s of imports per child.
@@ -45,6 +51,8 @@ import numpy as np
 import yaml
 
 from mavlink_bridge.link import LinkSpec
+from mavlink_bridge.signing import KEY_ENV, generate_key, key_hex, load_key
+from mavlink_bridge.wire import COMPANION_COMPONENT
 
 from .children import Child, resolve_spawn
 from .runner import (
@@ -85,6 +93,8 @@ class LauncherOptions:
     stale_timeout_s: float = 0.1
     verbose: bool = False
     spawn: str = "auto"  # how children start: fork | exec | auto (sitl.children)
+    signing: bool = False  # MAVLink 2 signing between the children with a fresh per-run key
+    signing_key_file: str | None = None  # ... or with this key (implies signing)
 
 
 def free_udp_port(host: str = "127.0.0.1") -> int:
@@ -145,17 +155,23 @@ def run_mavlink(
                       "--out", str(out)]
         comp_url = f"127.0.0.1:{port_b}"
     common = ["--resolved-spec", str(spec_path), "--out", str(out)]
+    # The flight model takes rotor commands from our companion only (its default ids), not the first comer.
+    allow = ["--allow", f"1:{COMPANION_COMPONENT}"]
     pin_args = ["--cpu", str(opts.cpu)] if pin else []
     sim_connect = f"udpout:{sim_url}" if relayed else f"udpin:{sim_url}"
     sim_argv = [sys.executable, "-m", "sitl.cli", "sim", "--connect", sim_connect, "--clock", clock,
                 "--speedup", repr(opts.speedup), "--lockstep-timeout", repr(opts.lockstep_timeout_s),
                 "--stale-policy", opts.stale_policy, "--stale-timeout", repr(opts.stale_timeout_s),
-                "--wait-peer", repr(opts.ready_timeout_s), *common, *pin_args]
+                "--wait-peer", repr(opts.ready_timeout_s), *allow, *common, *pin_args]
     comp_argv = [sys.executable, "-m", "sitl.cli", "companion", "--connect", f"udpout:{comp_url}",
                  "--heartbeat-timeout", repr(opts.ready_timeout_s), *common, *pin_args]
     if opts.verbose:
         comp_argv.append("--verbose")
     env = _child_env()
+    key = _signing_key(opts)
+    env.pop(KEY_ENV, None)
+    if key is not None:
+        env[KEY_ENV] = key_hex(key)  # the children read it from there: never on a command line or in a log
     spawn = resolve_spawn(opts.spawn)
     children: list[Child] = []
     wall0 = time.perf_counter()
@@ -188,7 +204,7 @@ def run_mavlink(
     wall = time.perf_counter() - wall0
     codes = {c.name: c.proc.returncode for c in children}
     result = merge_logs(spec, out, wall_time_s=wall, clock=clock, pinned=pin, children=codes,
-                        spawn=spawn, failure=failure)
+                        spawn=spawn, signing=key is not None, failure=failure)
     if tmp is None:
         result.write(out)  # also on failure: what was logged up to then is kept
     else:
@@ -200,6 +216,13 @@ def run_mavlink(
     if failure is not None:
         raise ChildFailed(failure, result, codes)
     return result
+
+
+def _signing_key(opts: LauncherOptions) -> bytes | None:
+    """The run's signing key: the user's key file, a fresh random key, or None (no signing)."""
+    if opts.signing_key_file is not None:
+        return load_key(opts.signing_key_file)
+    return generate_key() if opts.signing else None
 
 
 def _write_processes(out: Path, children: list[Child]) -> None:

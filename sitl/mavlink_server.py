@@ -150,11 +150,12 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
-from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env
+from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.signals import die_with_parent
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
 from mavlink_bridge.relay import link_to_dict
+from mavlink_bridge.signals import die_with_parent
+from mavlink_bridge.signing import KEY_ENV, SigningError, load_key
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
     DEFAULT_ROTOR_GROUP,
@@ -195,7 +196,7 @@ __all__ = [
 ]
 
 STALE_POLICIES = ("hold", "hover", "cut")
-REFUSAL_REASONS = ("wrong_target", "wrong_group", "non_finite", "out_of_range")
+REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range")
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
 )
@@ -283,6 +284,14 @@ class ServerOptions:
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
+    allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
+    signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
+
+    def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
+        """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
+        if self.allow is not None:
+            return frozenset(self.allow)
+        return frozenset() if peer is None else frozenset({(peer["system"], peer["component"])})
 
 
 @dataclass
@@ -338,6 +347,10 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
             raise ValueError(f"{name}: expected an integer {lo}..{hi}, got {v!r}")
     if o.cpu is not None and (isinstance(o.cpu, bool) or not isinstance(o.cpu, int) or o.cpu < 0):
         raise ValueError(f"cpu: expected a CPU index >= 0, got {o.cpu!r}")
+    for entry in o.allow or ():
+        if (not isinstance(entry, tuple) or len(entry) != 2
+                or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in entry)):
+            raise ValueError(f"allow: expected (system id, component id) pairs of integers 0..255, got {entry!r}")
     return clock, rate
 
 
@@ -487,8 +500,9 @@ class _Server:
         self.tlog_clock = _TlogClock()
         self.endpoint = Endpoint(  # our own counters: no pymavlink per-message bookkeeping
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
-            bookkeeping=False,
+            bookkeeping=False, signing_key=options.signing_key,
         )
+        self.commanders = options.commanders(None)  # fixed at the first peer HEARTBEAT without an allow-list
         self.rows = array("d")
         # The scenario's link, emulated in sim time (lockstep, freerun) unless ideal (pass-through).
         link = spec.link
@@ -555,6 +569,7 @@ class _Server:
                 self.peer_heartbeats += 1
                 if self.peer is None:
                     self.peer = {"system": m.get_srcSystem(), "component": m.get_srcComponent(), "type": m.type}
+                    self.commanders = self.o.commanders(self.peer)
             else:
                 name = m.get_type()
                 self.other_messages[name] = self.other_messages.get(name, 0) + 1
@@ -563,6 +578,11 @@ class _Server:
         """Validate a SET_ACTUATOR_CONTROL_TARGET as it reaches the vehicle; if valid it becomes the newest
         command (applied by the step loop). ``current``: it answers the sample being waited for (lockstep)."""
         self.cmd_received += 1
+        h = m._header
+        if (h.srcSystem, h.srcComponent) not in self.commanders:
+            self._refuse("not_allowed", f"from {h.srcSystem}/{h.srcComponent}, not a commander "
+                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commanders)) or 'none yet'})")
+            return
         comp = m.target_component
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0):
             self._refuse("wrong_target", f"target {m.target_system}/{m.target_component}")
@@ -596,9 +616,10 @@ class _Server:
         validated and applied only when the link delivers it (:meth:`_deliver_commands`)."""
         usec = m.time_usec
         comp = m.target_component
+        h = m._header
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0) or (
-                m.group_mlx != self.rotor_group):
-            pass  # not for us: refused on delivery
+                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commanders:
+            pass  # not for us, or not from a commander: refused on delivery, never ends the wait
         elif usec == self.want_usec:
             self.matched = True
         elif self.clock == "lockstep":
@@ -1050,6 +1071,9 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
+            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commanders)],
+            "commanders_from": "allow-list" if self.o.allow is not None else "first peer heartbeat",
+            "signing": self.endpoint.guard.summary() if self.endpoint.guard is not None else {"enabled": False},
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,
             "cpu_time_s": time.process_time() - self.cpu_start,
@@ -1234,7 +1258,25 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--seed", type=int, help="replace the scenario's seed")
     p.add_argument("--set", action="append", metavar="PATH=VALUE",
                    help="override a scenario field before validation, e.g. --set duration_s=5 (YAML value); repeatable")
+    p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
+                   help="accept rotor commands only from this MAVLink system:component (repeatable); "
+                        "default: only from the first peer whose HEARTBEAT is heard")
+    p.add_argument("--signing-key-file", metavar="FILE",
+                   help=f"MAVLink 2 signing: sign everything sent, refuse unsigned, wrongly signed and replayed "
+                        f"frames; the file holds 64 hex digits or a passphrase (or set ${KEY_ENV})")
     p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
+
+
+def _sys_comp(text: str) -> tuple[int, int]:
+    """``SYS:COMP`` -> (system id, component id), each 0..255."""
+    parts = text.split(":")
+    try:
+        pair = (int(parts[0]), int(parts[1])) if len(parts) == 2 else None
+    except ValueError:
+        pair = None
+    if pair is None or not all(0 <= v <= 255 for v in pair):
+        raise argparse.ArgumentTypeError(f"{text!r}: expected SYSTEM:COMPONENT, two integers 0..255 (e.g. 1:191)")
+    return pair
 
 
 def add_parser(subparsers: Any) -> None:
@@ -1277,7 +1319,9 @@ def cmd_sim(args: argparse.Namespace) -> int:
             lockstep_timeout_s=args.lockstep_timeout, stale_policy=args.stale_policy,
             stale_timeout_s=args.stale_timeout, hover_decay_s=args.hover_decay, wait_peer_s=args.wait_peer,
             out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
+            allow=tuple(args.allow) if args.allow else None, signing_key=load_key(args.signing_key_file),
         )
+        warn_if_exposed("aismc-sitl sim", options.url, options.signing_key is not None)
         if (options.clock or spec.clock) == "realtime" and not spec.link.is_ideal:
             print("aismc-sitl sim: warning: the scenario's link is not emulated in realtime; run "
                   "'aismc-sitl relay' between the flight model and the companion", file=sys.stderr, flush=True)
@@ -1288,7 +1332,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         )
     except NoPeerError as exc:
         return _error(str(exc), EXIT_NO_PEER)
-    except (ScenarioError, EndpointError, ValueError, TypeError, FileNotFoundError, OSError) as exc:
+    except (ScenarioError, EndpointError, SigningError, ValueError, TypeError, FileNotFoundError, OSError) as exc:
         return _error(str(exc), EXIT_BAD_INPUT)
     end = {"event": "end", "status": result.summary["status"], "message": result.message,
            "steps": result.summary["steps"], "exit_code": result.exit_code}

@@ -51,9 +51,9 @@ def free_udp_port() -> int:
 class Client:
     """A pymavlink GCS/companion stand-in: system 1, component 191, ``udpout`` to the vehicle."""
 
-    def __init__(self, port: int):
+    def __init__(self, port: int, system: int = 1, component: int = 191):
         self.conn = mavutil.mavlink_connection(
-            f"udpout:127.0.0.1:{port}", source_system=1, source_component=191, dialect="common"
+            f"udpout:127.0.0.1:{port}", source_system=system, source_component=component, dialect="common"
         )
         self.mav = self.conn.mav
         self.pending: list = []  # received by hello() after the HEARTBEAT it returns
@@ -209,7 +209,9 @@ def session(tmp_path_factory) -> Session:
         "non_finite": [((1, 1), 0, (math.nan, h, h, h)), ((1, 1), 0, (h, math.inf, h, h))],
         "out_of_range": [((1, 1), 0, (1.5, h, h, h)), ((1, 1), 0, (h, h, h, -0.1))],
     }
-    s = Session(out, 0, [], "", refused_sent=dict.fromkeys(bad, 0), good_controls=good)
+    s = Session(out, 0, [], "", refused_sent=dict.fromkeys(["not_allowed", *bad], 0), good_controls=good)
+    # A stranger: not the first peer whose HEARTBEAT the vehicle heard (our client), so not a commander.
+    stranger = Client(port, system=1, component=190)
     garbage = garbage_frames(client.mav)
     s.garbage_sent = dict.fromkeys(garbage, 0)
     try:
@@ -234,6 +236,8 @@ def session(tmp_path_factory) -> Session:
                     for reason, data in garbage.items():
                         client.raw(data)
                         s.garbage_sent[reason] += 1
+                    stranger.command(usec, (1.0, 1.0, 0.0, 0.0))  # valid in every other respect
+                    s.refused_sent["not_allowed"] += 1
                 client.command(usec, good)
                 s.good_sent += 1
             elif mtype == "ATTITUDE_QUATERNION":
@@ -248,6 +252,7 @@ def session(tmp_path_factory) -> Session:
             proc.kill()
             proc.communicate()
         client.close()
+        stranger.close()
     return s
 
 
