@@ -225,27 +225,46 @@ class CompanionResult:
         return self.exit.exit_code
 
 
+RESYNC_SILENCE_S = 0.25  # a source silent this long has no frames "in flight" to arrive late any more
+
+
 class _SeqTracker:
     """MAVLink sequence numbers of one (system, component): duplicates, losses, late arrivals.
 
     ``seen[s]`` says whether ``s`` arrived during the last lap of 256; a step forward of ``d`` (1..127)
     marks the ``d - 1`` numbers jumped over as lost and unseen, a step back finds the number either seen
     (a duplicate) or jumped over (a late message: no longer lost, counted reordered).
+
+    After a silence of ``RESYNC_SILENCE_S`` or more (an outage, a frozen peer) a step "back" of 128..255 is
+    not a late or repeated frame (a reordering window is milliseconds) but a jump forward over an unknown
+    number of laps: it counts ``d - 1`` lost, a lower bound, and the lap starts afresh (``resyncs``). Rates
+    cannot settle the laps: a lockstep vehicle is silent while it waits, without losing anything. ``t`` is
+    the arrival time (monotonic s) of the newest frame.
     """
 
-    __slots__ = ("last", "seen", "received", "lost", "duplicates", "reordered")
+    __slots__ = ("last", "seen", "received", "lost", "duplicates", "reordered", "resyncs", "t")
 
-    def __init__(self, seq: int):
+    def __init__(self, seq: int, now: float = 0.0):
         self.last = seq
         self.seen = bytearray(256)
         self.seen[seq] = 1
         self.received = 1
-        self.lost = self.duplicates = self.reordered = 0
+        self.lost = self.duplicates = self.reordered = self.resyncs = 0
+        self.t = now
 
-    def check(self, seq: int) -> int:
+    def check(self, seq: int, now: float = 0.0) -> int:
         self.received += 1
         d = (seq - self.last) & 255
         seen = self.seen
+        silence = now - self.t
+        self.t = now
+        if d >= 128 and silence >= RESYNC_SILENCE_S:
+            self.lost += d - 1
+            self.resyncs += 1
+            self.seen = bytearray(256)
+            self.seen[seq] = 1
+            self.last = seq
+            return _NEW
         if d == 1:
             seen[seq] = 1
             self.last = seq
@@ -270,7 +289,8 @@ class _SeqTracker:
         return _LATE
 
     def as_dict(self) -> dict[str, int]:
-        return {"received": self.received, "lost_by_seq": self.lost, "duplicates": self.duplicates, "reordered": self.reordered}
+        return {"received": self.received, "lost_by_seq": self.lost, "duplicates": self.duplicates,
+                "reordered": self.reordered, "resyncs": self.resyncs}
 
 
 
@@ -578,15 +598,15 @@ class _Companion:
                 seq = h.seq
                 tr = trackers.get(key)
                 if tr is None:
-                    trackers[key] = _SeqTracker(seq)
+                    trackers[key] = _SeqTracker(seq, now)
                     status = _NEW
-                elif (seq - tr.last) & 255 == 1:  # in order: _SeqTracker.check's first branch, inline
+                elif (seq - tr.last) & 255 == 1 and now == tr.t:  # in order, same poll: check(), inline
                     tr.received += 1
                     tr.seen[seq] = 1
                     tr.last = seq
                     status = _NEW
                 else:
-                    status = tr.check(seq)
+                    status = tr.check(seq, now)
                 if key == vehicle_key:
                     last_rx = now
                     if mid == _MSG_ATTITUDE:

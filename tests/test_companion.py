@@ -384,3 +384,36 @@ def test_bad_url_or_busy_port_exits_2(url, expected):
         )
     assert proc.returncode == 2
     assert proc.stderr.startswith("aismc-sitl companion: error: ") and expected in proc.stderr
+
+
+# -- sequence numbers ---------------------------------------------------------------------------------------
+def test_seq_tracker_counts_losses_duplicates_and_late_frames():
+    from mavlink_bridge.companion import _DUPLICATE, _LATE, _NEW, _SeqTracker
+
+    tr = _SeqTracker(250, now=0.0)
+    assert [tr.check(s, 0.01) for s in (251, 255, 253, 253, 0)] == [_NEW, _NEW, _LATE, _DUPLICATE, _NEW]
+    assert (tr.lost, tr.duplicates, tr.reordered, tr.resyncs) == (2, 1, 1, 0)  # 252, 254 lost; 253 came late
+
+
+def test_seq_tracker_after_an_outage_counts_a_jump_not_a_late_frame():
+    """200 frames lost in a 2 s outage move seq on by 201, which without the silence would read as a step
+    back of 55: a late or repeated frame."""
+    from mavlink_bridge.companion import _NEW, _SeqTracker
+
+    tr = _SeqTracker(0, now=0.0)
+    t = 0.0
+    for s in range(1, 100):
+        t += 0.01
+        assert tr.check(s, t) == _NEW
+    seq = (99 + 201) & 255  # 200 frames lost
+    assert tr.check(seq, t + 2.0) == _NEW
+    assert (tr.lost, tr.reordered, tr.duplicates, tr.resyncs) == (200, 0, 0, 1)
+    assert tr.check((seq + 1) & 255, t + 2.01) == _NEW and tr.lost == 200
+
+
+def test_seq_tracker_without_silence_still_reads_a_step_back_as_late():
+    from mavlink_bridge.companion import _LATE, _SeqTracker
+
+    tr = _SeqTracker(10, now=0.0)
+    tr.check(12, 0.001)  # 11 lost ...
+    assert tr.check(11, 0.002) == _LATE and tr.lost == 0 and tr.resyncs == 0  # ... no: late
