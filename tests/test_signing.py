@@ -294,6 +294,8 @@ def test_rogues_without_the_key_a_wrong_key_and_replays_do_not_move_the_vehicle(
             r.stop.set()
         for r in rogues:
             r.join(5)
+    print(f"rogue frames sent (unsigned, wrong key, future stamp, replay): {[r.sent for r in rogues]}; "
+          f"refused by the vehicle: {json.loads((out / 'vehicle_summary.json').read_text())['signing']['refused']}")
     assert all(r.sent > 0 for r in rogues), [r.sent for r in rogues]
     assert (out / "timeseries.csv").read_bytes() == (tmp_path / "base" / "timeseries.csv").read_bytes()
     vsum = json.loads((out / "vehicle_summary.json").read_text())
