@@ -7,7 +7,8 @@ optionally SET_ATTITUDE_TARGET addressed to this component (a live attitude setp
 SET_ACTUATOR_CONTROL_TARGET per processed ATTITUDE, with ``time_usec`` = that sample's time, and our own
 HEARTBEAT (MAV_TYPE_ONBOARD_CONTROLLER) once per wall second, from the start: a ``udpin`` vehicle learns
 our address from it. Until the vehicle has been heard it goes out ten times a second instead, so a first
-heartbeat sent before the vehicle's socket was open (lost) costs 0.1 s of start-up, not a second. Units and field layouts are those of :mod:`mavlink_bridge.wire`.
+heartbeat sent before the vehicle's socket was open (lost) costs at most 0.1 s of start-up (the first
+intervals are 5, 10, 20, ... ms), not a second. Units and field layouts are those of :mod:`mavlink_bridge.wire`.
 
 What it computes is what :func:`sitl.runner.run_inprocess` computes for the same measurement: the
 same :class:`~controller.stack.ControlStack` (:func:`sitl.runner.build_control_stack`), stepped at
@@ -23,7 +24,9 @@ Sample policy, per poll of the link (everything arrived since the last one):
   cannot tell a repeat from a new message;
 * an ATTITUDE whose ``time_boot_ms`` equals the newest processed one is a duplicate, an older one is
   stale; both are dropped;
-* of several fresh ATTITUDE in one poll only the newest is answered (the others are counted skipped).
+* of several fresh ATTITUDE in one poll only the newest is answered (the others are counted skipped);
+* an ATTITUDE with a NaN or infinite angle or rate is refused (``attitude_non_finite``): nothing is
+  computed from it and nothing is sent for it.
 
 Reference: the scenario's signal, until a SET_ATTITUDE_TARGET addressed to us switches to live mode
 for good (or ``live_reference`` starts in it). In live mode the setpoint (quaternion ``q`` w, x, y, z,
@@ -32,7 +35,7 @@ the current reference, evaluated at each sample time.
 
 How a run ends (:class:`CompanionExit`, exit codes of :data:`EXIT_CODES`): the vehicle's HEARTBEAT
 with ``system_status`` MAV_STATE_POWEROFF (0), SIGTERM (0), SIGINT (130), a non-finite controller
-command (1; nothing is sent for it), the vehicle silent for ``vehicle_timeout_s`` after it was heard
+command or an arithmetic error in the controller (1; nothing is sent for it), the vehicle silent for ``vehicle_timeout_s`` after it was heard
 (4). Before the vehicle is heard, :class:`HeartbeatTimeout` (3) or
 :class:`~mavlink_bridge.endpoint.EndpointError` (2, bad URL or port in use) is raised.
 
@@ -198,7 +201,7 @@ class LinkStats:
     __slots__ = (
         "attitude_received", "attitude_processed", "duplicates", "stale_dropped", "skipped_not_newest",
         "commands_sent", "heartbeats_sent", "vehicle_heartbeats", "setpoints_received", "setpoints_ignored",
-        "setpoints_rejected", "lost_by_seq", "reordered",
+        "setpoints_rejected", "lost_by_seq", "reordered", "attitude_non_finite",
     )
 
     def __init__(self) -> None:
@@ -355,7 +358,10 @@ class _Companion:
         self.wall0 = time.monotonic()
         self.cpu0 = time.process_time()
         self.csv: TextIO | None = None
-        self.rows: list[tuple] = []
+        # companion.csv rows not yet written, each already formatted (by row_format, right after the
+        # sample's command went out): the once-a-second flush is then a plain write, not a stall of the loop
+        self.rows: list[str] = []
+        self.row_format = ""
         self.tel_keys = tuple(stack.telemetry())
         # --verbose: the counters at the start of the current wall second, and its longest compute time
         self._window = (self.wall0, 0, 0, 0, 0.0)  # wall, processed, lost, duplicates, compute sum
@@ -430,13 +436,14 @@ class _Companion:
         )
         self.csv.write(",".join(columns) + "\n")
         self.csv.flush()
+        self.row_format = ",".join(["%r"] * len(columns)) + "\n"  # what ",".join(map(repr, row)) writes
 
     def flush_rows(self) -> None:
-        """Append the buffered rows (all floats, flags as 0.0/1.0) by ``repr``, as :func:`sitl.runner.write_timeseries` does."""
+        """Append the buffered rows (all floats, flags as 0.0/1.0, by ``repr``, as :func:`sitl.runner.write_timeseries` does)."""
         if self.csv is None:
             return
         if self.rows:
-            self.csv.write("".join([",".join(map(repr, row)) + "\n" for row in self.rows]))
+            self.csv.write("".join(self.rows))
             self.rows.clear()
         self.csv.flush()
 
@@ -533,6 +540,7 @@ class _Companion:
         telemetry_values = _telemetry_values(self.stack.controller)
         trackers = self.trackers
         rows_append = self.rows.append if self.csv is not None else None
+        row_format = self.row_format
         mono = time.monotonic
         perf = time.perf_counter
         isfinite = math.isfinite
@@ -615,6 +623,9 @@ class _Companion:
                         # true repeat carries its original's time: never newer than the newest processed
                         # sample or than this poll's best.
                         st.attitude_received += 1
+                        if not isfinite(msg.roll + msg.pitch + msg.yaw + msg.rollspeed + msg.pitchspeed + msg.yawspeed):
+                            st.attitude_non_finite += 1  # refused: nothing is computed from it, nothing sent
+                            continue
                         tms = msg.time_boot_ms
                         if tms <= newest_ms:
                             if tms == newest_ms or status == _DUPLICATE:
@@ -666,8 +677,9 @@ class _Companion:
                     else:
                         sp = self.setpoint
                         out = step(t, meas, filt.update(t, sp[0], sp[1], sp[2]))
-                except FloatingPointError as exc:
-                    return CompanionExit.CONTROLLER_FAULT, f"{exc}; stopped sending rotor commands"
+                except (ArithmeticError, ValueError) as exc:  # FloatingPointError, or a math domain error
+                    return CompanionExit.CONTROLLER_FAULT, (
+                        f"{type(exc).__name__}: {exc} at t={t:.6f} s; stopped sending rotor commands")
                 ref, tq, _applied, sat, rpm = out  # a ControlOutput
                 controls = rpm_to_controls(rpm, rpm_min, rpm_max)
                 if not isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
@@ -684,8 +696,8 @@ class _Companion:
                     self.first_ms = tms
                 self.newest_ms = newest_ms = tms
                 if rows_append is not None:
-                    rows_append((t, ref[0][0], ref[1][0], ref[2][0], tq[0], tq[1], tq[2],
-                                 sat[0] * 1.0, sat[1] * 1.0, sat[2] * 1.0, *telemetry_values(), *rpm))
+                    rows_append(row_format % (t, ref[0][0], ref[1][0], ref[2][0], tq[0], tq[1], tq[2],
+                                              sat[0] * 1.0, sat[1] * 1.0, sat[2] * 1.0, *telemetry_values(), *rpm))
                 self.compute_sum_s += dt
                 if dt > self.compute_max_s:
                     self.compute_max_s = dt

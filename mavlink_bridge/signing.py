@@ -33,7 +33,7 @@ import secrets
 import stat
 import sys
 import time
-from collections import Counter
+from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
@@ -100,14 +100,17 @@ def key_hex(key: bytes) -> str:
 
 class Guard:
     """Checks the signature of each signed frame pymavlink parses (it replaces ``MAVLink.check_signature``)
-    and counts what it refuses. ``last_reason`` tells the endpoint why the last frame was refused."""
+    and is pymavlink's ``allow_unsigned_callback`` (which says no), so that every frame pymavlink refuses
+    leaves its reason, in order, in ``pending``: pymavlink parses a whole datagram before the endpoint sees
+    its messages, and :meth:`refusal` then takes the reasons in the same order."""
 
     def __init__(self, mav: Any, key: bytes):
         self.mav = mav
         self.key = key
         self.refused: Counter[str] = Counter()
         self.accepted = 0
-        self.last_reason: str | None = None
+        self.pending: deque[str] = deque()
+        self._checked_bad = False  # check() just refused: pymavlink asks allow_unsigned next, for the same frame
 
     def check(self, msgbuf: bytearray, src_system: int, src_component: int) -> bool:
         signing = self.mav.signing
@@ -116,21 +119,31 @@ class Guard:
         stream = (msgbuf[-13], src_system, src_component)
         digest = hashlib.sha256(self.key + bytes(msgbuf[:-6])).digest()[:6]
         if not hmac.compare_digest(digest, bytes(msgbuf[-6:])):
-            self.last_reason = "bad_signature"
-            return False
+            return self._refuse("bad_signature")
         last = signing.stream_timestamps.get(stream)
         if (last is not None and timestamp <= last) or (last is None and timestamp + NEW_STREAM_WINDOW < signing.timestamp):
-            self.last_reason = "replay"
-            return False
+            return self._refuse("replay")
         signing.stream_timestamps[stream] = timestamp
         signing.timestamp = max(signing.timestamp, timestamp)
         self.accepted += 1
         return True
 
+    def _refuse(self, reason: str) -> bool:
+        self.pending.append(reason)
+        self._checked_bad = True
+        return False
+
+    def allow_unsigned(self, _mav: Any, _msg_id: int) -> bool:
+        """pymavlink asks this for an unsigned frame, and again for one whose signature check failed."""
+        if self._checked_bad:
+            self._checked_bad = False  # the same frame: its reason is already pending
+        else:
+            self.pending.append("unsigned")
+        return False
+
     def refusal(self) -> str:
-        """Why the frame pymavlink just refused was refused (a frame without a signature: ``unsigned``)."""
-        reason = self.last_reason or "unsigned"
-        self.last_reason = None
+        """Why the oldest frame pymavlink refused and the endpoint has not yet counted was refused."""
+        reason = self.pending.popleft() if self.pending else "unsigned"
         self.refused[reason] += 1
         return reason
 
@@ -164,8 +177,8 @@ def enable(mav: Any, key: bytes, link_id: int = 0) -> Guard:
     signing.secret_key = key
     signing.sign_outgoing = True
     signing.link_id = link_id
-    signing.allow_unsigned_callback = None
     mav.signing = signing
     guard = Guard(mav, key)
+    signing.allow_unsigned_callback = guard.allow_unsigned
     mav.check_signature = guard.check
     return guard

@@ -141,7 +141,24 @@ _SafeLoader = getattr(yaml, "CSafeLoader", yaml.SafeLoader)  # libyaml's C parse
 
 
 class _StrictLoader(_SafeLoader):  # type: ignore[misc, valid-type]
-    """Safe loader that rejects duplicate keys and reads ``1e-3`` as a float (YAML 1.1 wants ``1.0e-3``)."""
+    """Safe loader that rejects duplicate keys and reads ``1e-3`` as a float (YAML 1.1 wants ``1.0e-3``).
+
+    A node PyYAML's constructors fail on with a plain exception (``!!float abc``: ValueError, ``!!bool x``:
+    KeyError, a bad ``!!timestamp``: AttributeError, ``!!map [1]``: TypeError, an int of more digits than
+    ``int()`` converts: ValueError) is a ConstructorError at that node, like every other YAML error.
+    """
+
+    def construct_object(self, node: yaml.Node, deep: bool = False) -> Any:
+        try:
+            return super().construct_object(node, deep=deep)
+        except yaml.YAMLError:
+            raise
+        except (ValueError, TypeError, KeyError, AttributeError, IndexError, OverflowError) as exc:
+            value = node.value if isinstance(node, yaml.ScalarNode) else type(node).__name__
+            shown = repr(value) if len(repr(value)) <= 40 else repr(value)[:37] + "..."
+            raise yaml.constructor.ConstructorError(
+                None, None, f"cannot read {shown} as {node.tag} ({type(exc).__name__})", node.start_mark
+            ) from None
 
 
 def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
@@ -175,6 +192,12 @@ def _display(path: Path) -> str:
         return str(path)
 
 
+def _line_column(text: str, position: int) -> tuple[int, int]:
+    """1-based (line, column) of character ``position`` of ``text``, counting YAML's line breaks."""
+    breaks = list(re.finditer(r"\r\n|[\r\n\x85\u2028\u2029]", text[:position]))
+    return len(breaks) + 1, position - (breaks[-1].end() if breaks else 0) + 1
+
+
 def load_yaml(path: str | os.PathLike[str], source: str | None = None) -> Any:
     """Parse one YAML file, turning every OS or syntax error into a :class:`ScenarioError`.
 
@@ -198,6 +221,11 @@ def load_yaml(path: str | os.PathLike[str], source: str | None = None) -> Any:
         mark = getattr(exc, "problem_mark", None) or getattr(exc, "context_mark", None)
         where = f" at line {mark.line + 1}, column {mark.column + 1}" if mark is not None else ""
         problem = getattr(exc, "problem", None) or str(exc)
+        if isinstance(exc, yaml.reader.ReaderError):  # no mark, a character position; str(exc) spans lines
+            line, column = _line_column(text, exc.position)
+            where = f" at line {line}, column {column}"
+            char = f"#x{exc.character:04x}" if isinstance(exc.character, int) else repr(exc.character)
+            problem = f"unacceptable character {char}: {exc.reason}"
         raise ScenarioError(name, "", f"malformed YAML{where}: {problem}") from None
 
 
@@ -209,6 +237,8 @@ def _join(path: str, key: Any) -> str:
     """``faults`` + 0 -> ``faults[0]``; ``faults[0]`` + ``rotor`` -> ``faults[0].rotor``."""
     if isinstance(key, int) and not isinstance(key, bool):
         return f"{path}[{key}]"
+    if key == "":
+        key = "''"  # an empty key (``"": 1``) would vanish from the path
     return f"{path}.{key}" if path else str(key)
 
 
@@ -220,6 +250,14 @@ def _got(value: Any) -> str:
     if value is None:
         return "null"
     return repr(value)
+
+
+def _finite(value: int | float) -> bool:
+    """``math.isfinite``, False for an int too large for a float (isfinite raises OverflowError there)."""
+    try:
+        return math.isfinite(value)
+    except OverflowError:
+        return False
 
 
 def _fmt(x: float) -> str:
@@ -319,7 +357,7 @@ class Number(Node):
         return f"a number {bounds}" if bounds else "a finite number"
 
     def build(self, value: Any, path: str, ctx: _Context) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
             raise ScenarioError(ctx.source, path, f"expected {self.describe()}, got {_got(value)}")
         if (
             (self.gt is not None and not value > self.gt)
@@ -592,7 +630,11 @@ class _VehicleNode(Node):
     def build(self, value: Any, path: str, ctx: _Context) -> VehicleParams:
         if isinstance(value, str):
             file = Path(os.path.normpath(ctx.base_dir / value))
-            if not file.is_file():
+            try:
+                found = file.is_file()
+            except OSError as exc:  # e.g. ENAMETOOLONG (is_file swallows only "not found" errors)
+                raise ScenarioError(ctx.source, path, f"cannot use this vehicle file path: {exc.strerror or exc}") from None
+            if not found:
                 raise ScenarioError(
                     ctx.source,
                     path,
@@ -938,7 +980,25 @@ class _ScenarioNode(Record):
                 f"expected a physics step <= the control period 1/control_rate_hz = {_fmt(period)} s, "
                 f"got {_fmt(spec.physics_dt_s)}",
             )
+        control_steps = spec.duration_s * spec.control_rate_hz
+        if not control_steps >= 1.0 - 1e-9:
+            raise ScenarioError(
+                ctx.source, "duration_s",
+                f"expected at least one control period (1/control_rate_hz = {_fmt(period)} s), got {_fmt(spec.duration_s)} s",
+            )
+        physics_steps = spec.duration_s / spec.physics_dt_s
+        if not physics_steps <= MAX_PHYSICS_STEPS:
+            raise ScenarioError(
+                ctx.source, "duration_s",
+                f"expected at most {MAX_PHYSICS_STEPS:.0e} physics steps (duration_s / physics_dt_s), "
+                f"got {physics_steps:.3g}",
+            )
         return spec
+
+
+#: The longest run the loader accepts, in physics steps: a week of simulated time at 1 kHz is 6e8. Beyond it
+#: the numbers stop being a run (a step count that overflows, a step of 1e-320 s).
+MAX_PHYSICS_STEPS = 1e9
 
 
 #: Top-level scenario keys, in build order (``vehicle`` before ``faults``, which check rotor limits).
@@ -1003,7 +1063,7 @@ def _load_gains_file(name: str, gains_dir: Path, source: str, path: str) -> _Gai
         raise ScenarioError(shown, "", f"expected a mapping {{presets: {{<preset>: {{...}}}}}}, got {_got(data)}")
     for key in data:
         if key not in ("presets", "description"):
-            raise ScenarioError(shown, str(key), "unknown key; expected one of ['description', 'presets']")
+            raise ScenarioError(shown, _join("", key), "unknown key; expected one of ['description', 'presets']")
     presets = data.get("presets")
     if not isinstance(presets, Mapping) or not presets:
         raise ScenarioError(
@@ -1011,7 +1071,7 @@ def _load_gains_file(name: str, gains_dir: Path, source: str, path: str) -> _Gai
         )
     for preset, gains in presets.items():
         if not isinstance(gains, Mapping):
-            raise ScenarioError(shown, f"presets.{preset}", f"expected a mapping of gains, got {_got(gains)}")
+            raise ScenarioError(shown, _join("presets", preset), f"expected a mapping of gains, got {_got(gains)}")
     return _GainsFile(shown, {str(k): v for k, v in presets.items()})
 
 
@@ -1050,12 +1110,16 @@ def _controller_spec(
     gains = _freeze(_merge(gains_file.presets[preset], overrides, source, f"{prefix}gains", f"{name} gain"))
     try:
         gains_from_mapping(name, gains)
-    except (ValueError, TypeError) as exc:
+    except (ValueError, TypeError, OverflowError) as exc:
         key = _blame(str(exc), gains)
+        if isinstance(exc, OverflowError):  # float(huge int): the message names no gain, the value does
+            key = next((k for k, v in gains.items() if not all(
+                _finite(x) for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, int))), key)
+            exc = ValueError(f"expected finite numbers, got an integer too large for a float ({exc})")
         if key is not None and key in overrides:
             raise ScenarioError(source, f"{prefix}gains.{key}", _without_key(str(exc), key)) from None
         if key is not None:
-            raise ScenarioError(gains_file.source, f"presets.{preset}.{key}", _without_key(str(exc), key)) from None
+            raise ScenarioError(gains_file.source, _join(_join("presets", preset), key), _without_key(str(exc), key)) from None
         raise ScenarioError(
             source, f"{prefix}gains", f"{exc} (preset {preset!r} of {gains_file.source} with the overrides)"
         ) from None

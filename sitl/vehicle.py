@@ -86,7 +86,8 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
     kwargs: dict[str, Any] = {}
     for key in data:
         if key not in _FIELDS:
-            raise ScenarioError(source, f"{prefix}{key}", f"unknown vehicle parameter; expected one of {sorted(_FIELDS)}")
+            shown = key if key != "" else "''"  # an empty key must still show in the path
+            raise ScenarioError(source, f"{prefix}{shown}", f"unknown vehicle parameter; expected one of {sorted(_FIELDS)}")
     for key, (field, unit, nullable) in _FIELDS.items():
         path = f"{prefix}{key}"
         if key not in data:
@@ -102,7 +103,7 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
         if value is None and nullable:
             kwargs[field] = None
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
             raise ScenarioError(source, f"{path}.value", f"expected a finite number, got {value!r}")
         if value < 0 or (value == 0 and key not in ("rotor_speed_min",)):
             raise ScenarioError(source, f"{path}.value", f"expected a positive number, got {value!r}")
@@ -115,3 +116,11 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
             source, f"{prefix}rotor_speed_max", f"hover needs {vehicle.hover_rpm:.0f} rpm, outside the rotor speed limits"
         )
     return vehicle
+
+
+def _finite(value: int | float) -> bool:
+    """A finite number that a float can hold (an int of 400 digits cannot: no OverflowError here)."""
+    try:
+        return math.isfinite(float(value))
+    except OverflowError:
+        return False

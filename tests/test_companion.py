@@ -333,7 +333,9 @@ def test_no_vehicle_heartbeat_is_a_clear_error_with_exit_3(tmp_path):
     assert json.loads((tmp_path / "companion_summary.json").read_text())["exit"] == "no_heartbeat"
 
 
-def test_controller_fault_stops_sending_and_exits_1(link, tmp_path):
+def test_a_non_finite_sample_is_refused_and_the_run_goes_on(link, tmp_path):
+    """NaN or infinity in an ATTITUDE: nothing is computed from it (the controller's state is untouched: the
+    next samples' commands equal an oracle that never saw it) and nothing is sent for it."""
     vehicle, launch = link
     proc = launch("--controller", "pid", "--out", str(tmp_path))
     handshake(vehicle, proc)
@@ -341,13 +343,15 @@ def test_controller_fault_stops_sending_and_exits_1(link, tmp_path):
     for k in range(3):
         exchange(vehicle, oracle, 10 * k, sample(k))
     vehicle.attitude(30, (math.nan, 0.0, 0.0, 0.0, 0.0, 0.0))
+    vehicle.attitude(40, (0.0, math.inf, 0.0, 0.0, 0.0, 0.0))
+    assert vehicle.drain_commands(0.1) == []
+    for k in range(5, 8):
+        exchange(vehicle, oracle, 10 * k, sample(k))
+    vehicle.heartbeat(ML.MAV_STATE_POWEROFF)
     rc, _, err = finish(proc)
-    assert rc == 1
-    assert "aismc-sitl companion: error:" in err and "non-finite" in err
-    assert vehicle.drain_commands(0.05) == []
-    assert all(math.isfinite(c) for cmd in vehicle.commands for c in cmd.controls)
+    assert rc == 0, err
     summary = json.loads((tmp_path / "companion_summary.json").read_text())
-    assert summary["exit"] == "controller_fault" and summary["link"]["commands_sent"] == 3
+    assert summary["link"]["attitude_non_finite"] == 2 and summary["link"]["commands_sent"] == 6
 
 
 def test_sigterm_writes_the_logs_and_exits_0(link, tmp_path):

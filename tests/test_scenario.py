@@ -549,3 +549,17 @@ def test_schema_table_names_every_spec_field() -> None:
     """Each SCENARIO_KEYS entry is a ScenarioSpec field; every field but ``source`` has an entry."""
     fields = {f.name for f in dataclasses.fields(ScenarioSpec)}
     assert set(SCENARIO_KEYS) == fields - {"source"}
+
+
+@pytest.mark.parametrize("override, problem", [
+    ("duration_s=1e308", r"at most 1e\+09 physics steps"),
+    ("physics_dt_s=1e-320", r"at most 1e\+09 physics steps"),
+    ("control_rate_hz=1e-300", "at least one control period"),
+    ("duration_s=0.001", "at least one control period"),
+])
+def test_runs_that_are_no_run_are_refused_before_they_start(scenarios_dir, override, problem):
+    """Values each field accepts alone but that make no run together (found by tests/test_fuzz_scenario.py:
+    they overflowed a step count, or gave a run of zero steps that failed afterwards)."""
+    key, value = parse_override(override)
+    with pytest.raises(ScenarioError, match=problem):
+        load_scenario(scenarios_dir / "examples" / "quick.yaml", overrides={key: value})
