@@ -55,7 +55,10 @@ order. Delivery times are fixed at submit time, so :meth:`LinkDirection.fates` a
 
 Performance: a direction whose spec is ideal (:attr:`DirectionSpec.is_ideal`) takes a pass-through path
 (a deque, no heap, no draws): submit then pop_due at the same time returns the message at once, in
-about a microsecond per call.
+about a microsecond per call. A direction whose delivery times can never decrease from one offered message
+to the next (no reordering, no duplicates, one fixed delay or in-order delivery; :func:`_fifo_delivery`)
+keeps its copies in flight in a deque too, in submission order, which is then the delivery order (ties
+included); any other direction needs the heap.
 
 Not thread-safe: one caller (the flight-model loop, or the relay's loop) per :class:`LinkDirection`.
 """
@@ -547,6 +550,23 @@ _LOST_KEYS = ("lost_random", "lost_burst", "lost_outage", "dropped_queue")
 _LOSS_NONE, _LOSS_BERNOULLI, _LOSS_GE = 0, 1, 2
 
 
+def _fifo_delivery(spec: DirectionSpec) -> bool:
+    """True when no message of a direction can ever be due before one offered earlier, whatever the draws.
+
+    Then the copies in flight, kept in submission order, are in delivery order (ties in submission order,
+    as the heap breaks them), and a deque replaces the heap. That holds when no channel reorders or
+    duplicates, and every message gets the same fixed delay after the serial line (whose departure times
+    never decrease) or, with a single channel, jitter held in order by ``in_order`` (a running maximum).
+    Outages and random loss only remove messages.
+    """
+    channels = (spec, *spec.per_message.values())
+    if any(c.reorder_p > 0.0 or c.duplicate_p > 0.0 for c in channels):
+        return False
+    if not spec.per_message:
+        return spec.jitter.is_none or spec.in_order
+    return all(c.jitter.is_none for c in channels) and len({_us(c.latency_s) for c in channels}) == 1
+
+
 def _jitter_sampler(jitter: JitterSpec) -> Callable[[random.Random], int] | None:
     """A function drawing one extra delay in whole microseconds (one variate), or None when inactive."""
     if jitter.is_none:
@@ -566,7 +586,7 @@ class _Channel:
 
     __slots__ = (
         "latency_us", "jitter", "loss_kind", "rate", "p_gb", "p_bg", "bad", "started",
-        "reorder_p", "reorder_us", "dup_p", "outages_us", "in_order", "last_us",
+        "reorder_p", "reorder_us", "dup_p", "outages_us", "in_order", "last_us", "extras",
     )
 
     def __init__(self, spec: DirectionSpec):
@@ -585,6 +605,8 @@ class _Channel:
         self.outages_us = tuple((_us(o.t_start_s), _us(o.t_end_s)) for o in spec.outages)
         self.in_order = spec.in_order
         self.last_us = -(2**62)
+        # Jitter, reordering, duplication or outages; without any, submit skips their draws and checks at once.
+        self.extras = self.jitter is not None or self.reorder_p > 0.0 or self.dup_p > 0.0 or bool(self.outages_us)
 
 
 class _SerialLine:
@@ -621,6 +643,65 @@ class _SerialLine:
         return self.end_us
 
 
+class _Folded:
+    """What the per-message record said about the messages folded so far (one type, or all of them):
+    the delays as a count per whole-microsecond value, and the runs of consecutive losses as their
+    longest, total and number, with the run still open at the last folded message."""
+
+    __slots__ = ("delays_us", "longest", "lost_in_runs", "runs", "open_run")
+
+    def __init__(self) -> None:
+        self.delays_us: dict[int, int] = {}
+        self.longest = self.lost_in_runs = self.runs = self.open_run = 0
+
+    def copy(self) -> _Folded:
+        c = _Folded()
+        c.delays_us = dict(self.delays_us)
+        c.longest, c.lost_in_runs, c.runs, c.open_run = self.longest, self.lost_in_runs, self.runs, self.open_run
+        return c
+
+    def add(self, submit: Any, deliver: Any) -> None:
+        """Fold the records ``submit``, ``deliver`` (int64 numpy arrays, us, submission order; deliver -1 =
+        lost) that follow the ones folded before."""
+        import numpy as np
+
+        if not submit.size:
+            return
+        lost = deliver < 0
+        ok = ~lost
+        if ok.any():
+            values, counts = np.unique(deliver[ok] - submit[ok], return_counts=True)
+            delays = self.delays_us
+            for us, n in zip(values.tolist(), counts.tolist()):
+                delays[us] = delays.get(us, 0) + n
+        edges = np.diff(np.concatenate(([False], lost, [False])).astype(np.int8))
+        starts, ends = np.flatnonzero(edges == 1), np.flatnonzero(edges == -1)
+        lengths = (ends - starts).tolist()
+        if self.open_run:  # the run open at the end of the previous fold goes on, or ended there
+            if lengths and starts[0] == 0:
+                lengths[0] += self.open_run
+            else:
+                lengths.insert(0, self.open_run)
+            self.open_run = 0
+        if lost[-1]:
+            self.open_run = lengths.pop()
+        if lengths:
+            self.longest = max(self.longest, max(lengths))
+            self.lost_in_runs += sum(lengths)
+            self.runs += len(lengths)
+
+    def observed(self) -> tuple[int, int, int, list[float]]:
+        """(longest loss run, messages lost in runs, number of runs, delays in s sorted): what
+        ``loss_runs`` and ``sorted(delays_s)`` would give, as :func:`direction_summary` uses them."""
+        longest, lost, runs = self.longest, self.lost_in_runs, self.runs
+        if self.open_run:
+            longest, lost, runs = max(longest, self.open_run), lost + self.open_run, runs + 1
+        delays: list[float] = []
+        for us in sorted(self.delays_us):
+            delays.extend([us / _US_PER_S] * self.delays_us[us])
+        return longest, lost, runs, delays
+
+
 class LinkDirection:
     """One direction of a link, running: submit offered messages, pop the ones due.
 
@@ -652,13 +733,17 @@ class LinkDirection:
         self._type_names: list[str] = []
         self._type_channel: list[_Channel] = []
         self._counts: list[list[int]] = []
-        self._ready: deque[tuple[int, bytes, int]] = deque()  # ideal path: (t_us, data, type index)
+        # Copies in flight: in a deque in submission order when that is the delivery order (the ideal
+        # pass-through, or _fifo_delivery), else in a heap by (delivery time, submission sequence).
+        self._fifo = self._ideal or _fifo_delivery(spec)
+        self._ready: deque[tuple[int, bytes, int]] = deque()  # FIFO: (deliver_us, data, type index)
         self._heap: list[tuple[int, int, bytes, int]] = []  # (deliver_us, seq, data, type index)
         self._seq = 0
         self._last_submit_us = -(2**62)
         self._rec_submit = array("q")
         self._rec_deliver = array("q")  # first delivery of any copy, us; -1 = lost
         self._rec_type = array("q")
+        self._folded: dict[int, _Folded] | None = None  # after fold_record(): type index (-1: all) -> _Folded
 
     # ---------------------------------------------------------------------------------------------
 
@@ -725,22 +810,24 @@ class LinkDirection:
                 channel.bad = u < channel.p_gb
             if channel.bad:
                 lost_code = _LOST_BURST
-        sampler = channel.jitter
-        jitter_us = sampler(rng) if sampler is not None else 0
-        reorder = channel.reorder_p > 0.0 and rng.random() < channel.reorder_p
-        duplicate = False
-        copy_jitter_us = 0
-        if channel.dup_p > 0.0:
-            duplicate = rng.random() < channel.dup_p
-            if sampler is not None:
-                copy_jitter_us = sampler(rng)
+        jitter_us = copy_jitter_us = 0
+        reorder = duplicate = False
+        if channel.extras:  # jitter, reorder, duplicate or outages: else their draws and checks are moot
+            sampler = channel.jitter
+            jitter_us = sampler(rng) if sampler is not None else 0
+            reorder = channel.reorder_p > 0.0 and rng.random() < channel.reorder_p
+            if channel.dup_p > 0.0:
+                duplicate = rng.random() < channel.dup_p
+                if sampler is not None:
+                    copy_jitter_us = sampler(rng)
 
-        # 2. Outage, 3. serial line, 4. random loss.
-        for start_us, end_us in channel.outages_us:
-            if start_us <= t_us < end_us:
-                counts[_LOST_OUTAGE] += 1
-                self._remember(t_us, -1, index)
-                return None
+            # 2. Outage.
+            for start_us, end_us in channel.outages_us:
+                if start_us <= t_us < end_us:
+                    counts[_LOST_OUTAGE] += 1
+                    self._remember(t_us, -1, index)
+                    return None
+        # 3. Serial line, 4. random loss.
         tx_us = t_us
         if self._line is not None:
             sent = self._line.offer(t_us, len(data) if size < 0 else size)
@@ -760,6 +847,13 @@ class LinkDirection:
             if base_us < channel.last_us:
                 base_us = channel.last_us
             channel.last_us = base_us
+        if self._fifo:  # no reorder, no duplicate, and never due before the message offered before it
+            self._ready.append((base_us, data, index))
+            if self._record:
+                self._rec_submit.append(t_us)
+                self._rec_deliver.append(base_us)
+                self._rec_type.append(index)
+            return base_us / _US_PER_S
         deliver_us = base_us
         if reorder:
             deliver_us += channel.reorder_us
@@ -787,7 +881,7 @@ class LinkDirection:
         """Every copy whose delivery time is <= ``t_s``, by delivery time (ties: submission order)."""
         t_us = round(t_s * _US_PER_S)
         counts = self._counts
-        if self._ideal:
+        if self._fifo:
             ready = self._ready
             if not ready or ready[0][0] > t_us:
                 return []
@@ -809,7 +903,7 @@ class LinkDirection:
 
     def next_due_s(self) -> float | None:
         """Delivery time (s) of the next copy in flight, or None when nothing is in flight."""
-        if self._ideal:
+        if self._fifo:
             return self._ready[0][0] / _US_PER_S if self._ready else None
         return self._heap[0][0] / _US_PER_S if self._heap else None
 
@@ -826,7 +920,7 @@ class LinkDirection:
         """Counters: :data:`STAT_KEYS`, plus ``lost`` (all four kinds) and ``in_flight`` (copies not yet
         popped), for the whole direction and per message type under ``by_type``."""
         in_flight = [0] * len(self._type_names)
-        for entry in self._ready if self._ideal else self._heap:
+        for entry in self._ready if self._fifo else self._heap:
             in_flight[entry[-1]] += 1
         by_type: dict[str, dict[str, int]] = {}
         total = dict.fromkeys((*STAT_KEYS, "lost", "in_flight"), 0)
@@ -839,9 +933,57 @@ class LinkDirection:
                 total[key] += value
         return {**total, "by_type": by_type}
 
+    @property
+    def recorded(self) -> int:
+        """Messages in the per-message record (since the last :meth:`fold_record`)."""
+        return len(self._rec_submit)
+
+    def fold_record(self) -> None:
+        """Fold the per-message record into per-type aggregates and drop it: a long run's record stays
+        small (the aggregates hold a count per distinct delay value, not 24 bytes a message).
+
+        :func:`direction_summary` gives exactly what it gives without folding; :meth:`fates`,
+        :meth:`delays_s` and :meth:`loss_runs` raise ``RuntimeError`` once the record was folded."""
+        if not self._record:
+            return
+        if self._folded is None:
+            self._folded = {}
+        for key in (-1, *sorted(set(self._rec_type))):
+            folded = self._folded.get(key)
+            if folded is None:
+                folded = self._folded[key] = _Folded()
+            folded.add(*self._live(key))
+        del self._rec_submit[:]
+        del self._rec_deliver[:]
+        del self._rec_type[:]
+
+    def _live(self, key: int) -> tuple[Any, Any]:
+        """The live record's submit and deliver times (int64 numpy arrays) of type index ``key`` (-1: all)."""
+        import numpy as np
+
+        submit = np.array(self._rec_submit, dtype=np.int64)
+        deliver = np.array(self._rec_deliver, dtype=np.int64)
+        if key < 0:
+            return submit, deliver
+        mask = np.array(self._rec_type, dtype=np.int64) == key
+        return submit[mask], deliver[mask]
+
+    def _folded_observed(self, msg_type: str | None) -> tuple[int, int, int, list[float]]:
+        """:meth:`_Folded.observed` of the folded record and the live one together (a folded direction)."""
+        key = -1 if msg_type is None else self._type_index.get(msg_type)
+        if key is None:
+            return _Folded().observed()
+        folded = self._folded.get(key) if self._folded is not None else None
+        agg = folded.copy() if folded is not None else _Folded()
+        agg.add(*self._live(key))
+        return agg.observed()
+
     def _records(self, msg_type: str | None) -> list[tuple[int, int]]:
         if not self._record:
             raise RuntimeError("this LinkDirection was made with record=False: no per-message record")
+        if self._folded is not None:
+            raise RuntimeError("this LinkDirection's record was folded (fold_record): no per-message record; "
+                               "direction_summary still covers every message")
         if msg_type is None:
             return list(zip(self._rec_submit, self._rec_deliver))
         index = self._type_index.get(msg_type)
@@ -858,6 +1000,12 @@ class LinkDirection:
     def delays_s(self, msg_type: str | None = None) -> list[float]:
         """Delivery minus submit time (s, whole microseconds) of every message not lost, in submission order."""
         return [(d - s) / _US_PER_S for s, d in self._records(msg_type) if d >= 0]
+
+    def sorted_delays_s(self, msg_type: str | None = None) -> list[float]:
+        """The delays of :meth:`delays_s`, sorted; also after :meth:`fold_record` (from the folded counts)."""
+        if self._folded is not None:
+            return self._folded_observed(msg_type)[3]
+        return sorted(self.delays_s(msg_type))
 
     def loss_runs(self, msg_type: str | None = None) -> list[int]:
         """Lengths of the runs of consecutive lost messages (any loss kind), in submission order."""
@@ -931,10 +1079,14 @@ def direction_summary(direction: LinkDirection, spec: DirectionSpec, msg_type: s
     offered = row["offered"]
     observed["loss_rate"] = row["lost"] / offered if offered else None
     if direction._record:
-        runs = direction.loss_runs(msg_type)
-        delays = sorted(direction.delays_s(msg_type))
-        observed["longest_burst"] = max(runs, default=0)
-        observed["mean_burst"] = sum(runs) / len(runs) if runs else None
+        if direction._folded is None:
+            runs = direction.loss_runs(msg_type)
+            delays = sorted(direction.delays_s(msg_type))
+            longest, lost_in_runs, n_runs = max(runs, default=0), sum(runs), len(runs)
+        else:
+            longest, lost_in_runs, n_runs, delays = direction._folded_observed(msg_type)
+        observed["longest_burst"] = longest
+        observed["mean_burst"] = lost_in_runs / n_runs if n_runs else None
         observed["delay_s"] = (
             {
                 "median": _percentile(delays, 0.5),

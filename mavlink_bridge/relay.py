@@ -257,6 +257,9 @@ class _Frame(bytes):
     t_s: float
 
 
+LINK_RECORD_FOLD = 1 << 14  # messages of per-message link record kept before folding it (LinkDirection.fold_record)
+
+
 class _Path:
     """One direction of the relay: the frames from ``src`` through ``link`` to ``dst``."""
 
@@ -353,7 +356,7 @@ class _Path:
             "bytes": self.bytes,
             "no_peer": self.no_peer,
             "write_errors": self.write_errors,
-            "latency_s": _quantiles(link.delays_s()),
+            "latency_s": _quantiles(link.sorted_delays_s()),
             "measured_latency_s": _quantiles(self.measured_s),
             "dispatch_late_s": _quantiles(self.late_s),
             "by_type": by_type,
@@ -446,7 +449,11 @@ class _Relay:
         }
 
     def tick(self) -> None:
-        """Once a wall second with ``verbose``: one line of statistics per direction for the last second."""
+        """Once a wall second: fold a long per-message link record into its totals (a relay that runs for
+        hours keeps a bounded record); with ``verbose``, one line of statistics per direction."""
+        for path in self.paths:
+            if path.link.recorded >= LINK_RECORD_FOLD:
+                path.link.fold_record()
         if not self.options.verbose:
             return
         garbage = " ".join(f"{name} {ep.stats.get('bad_data', 0)}" for name, ep in (("a", self.a), ("b", self.b))

@@ -81,7 +81,9 @@ so if it is not ideal): the wall-time relay (:mod:`mavlink_bridge.relay`, ``aism
 the two processes does; :func:`sitl.launcher.run_mavlink` starts it.
 
 Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
-received. Per-step ``stale_state`` codes (the ``stale_state`` column of ``vehicle.csv``):
+received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
+back from a freeze answering what it found queued, a link that held it) is refused as ``too_old``: it never
+becomes the command in effect, so a stale one is not made fresh again by it. Per-step ``stale_state`` codes (the ``stale_state`` column of ``vehicle.csv``):
 
 ====  =========  ==============================================================================
 code  name       rotor speeds applied
@@ -97,7 +99,8 @@ code  name       rotor speeds applied
 A fresh command recovers at once. Transitions are events: ``stale`` (fresh -> 1/2/3) and ``fresh``
 (any -> 0; ``detail.first`` is true for the first command of the run).
 
-Files in ``out_dir`` (flushed about once a second of wall time, so a killed run leaves readable files):
+Files in ``out_dir`` (``vehicle.csv`` and ``events.jsonl`` flushed every 20 ms of wall time, the summary
+and the tlog about once a second, so a killed run leaves readable files):
 
 * ``vehicle.csv``: :data:`SERVER_COLUMNS`, floats as shortest round-trip ``repr`` (byte-identical to
   :func:`sitl.runner.write_timeseries` of the same data). ``cmd_time_s = time_usec / 1e6`` of the newest
@@ -143,7 +146,9 @@ import os
 import signal
 import sys
 import time
+import warnings
 from array import array
+from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable, Sequence
@@ -196,7 +201,7 @@ __all__ = [
 ]
 
 STALE_POLICIES = ("hold", "hover", "cut")
-REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range")
+REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
 )
@@ -228,7 +233,11 @@ _MSG_HEARTBEAT = 0
 _MSG_SET_ACTUATOR_CONTROL_TARGET = 139
 _STATUSTEXT_LEN = 50
 
-_FLUSH_INTERVAL_S = 1.0  # wall time between flushes of the log files
+# Wall time between flushes of vehicle.csv and events.jsonl: often, so that each is short (formatting a row
+# takes about 13 us; a realtime loop at 1 kHz must not stall for a whole second's rows at once) ...
+_FLUSH_INTERVAL_S = 0.02
+_SUMMARY_INTERVAL_S = 1.0  # ... and between the running summary's rewrites, tlog flushes and progress calls
+_LINK_RECORD_FOLD = 1 << 14  # emulated link: at a flush, fold a direction's per-message record this long
 _HEARTBEAT_INTERVAL_S = 1.0
 _MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 
@@ -280,6 +289,7 @@ class ServerOptions:
     lockstep_timeout_s: float = 1.0
     stale_policy: str = "hover"
     stale_timeout_s: float = 0.1
+    max_command_age_s: float = 0.5  # sim s; refuse older answers (math.inf: no limit)
     hover_decay_s: float = 0.5
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
@@ -294,15 +304,48 @@ class ServerOptions:
         return frozenset() if peer is None else frozenset({(peer["system"], peer["component"])})
 
 
+class _CsvColumns(Mapping):
+    """``ServerResult.data`` of a run with ``out_dir``: the columns of ``vehicle.csv``, read (once) when
+    first asked for. The flight model keeps no rows in memory once they are written; the values read
+    back are the logged ones bit for bit (the CSV holds each float's shortest round-trip ``repr``)."""
+
+    def __init__(self, path: Path, columns: tuple[str, ...]):
+        self.path = path
+        self.columns = columns
+        self._data: dict[str, np.ndarray] | None = None
+
+    def _load(self) -> dict[str, np.ndarray]:
+        if self._data is None:
+            with warnings.catch_warnings():  # a run that logged no step: a header only, no data
+                warnings.simplefilter("ignore", UserWarning)
+                arr = np.loadtxt(self.path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(self.columns))
+            self._data = {c: arr[:, i] for i, c in enumerate(self.columns)}
+        return self._data
+
+    def __getitem__(self, key: str) -> np.ndarray:
+        return self._load()[key]
+
+    def __iter__(self) -> Iterator[str]:
+        return iter(self.columns)
+
+    def __len__(self) -> int:
+        return len(self.columns)
+
+
 @dataclass
 class ServerResult:
-    """A finished served run: the logged columns, the summary, the events and how it ended."""
+    """A finished served run: the logged columns, the summary, the events and how it ended.
+
+    ``data`` maps each of ``columns`` to its values per step. With ``out_dir`` it is read back from
+    ``vehicle.csv`` when first used (the server does not keep the rows it has written), so the file must
+    still be there then; without ``out_dir`` it is the rows kept in memory.
+    """
 
     status: ServerStatus
     message: str
     summary: dict[str, Any]
     columns: tuple[str, ...]
-    data: dict[str, np.ndarray]
+    data: Mapping[str, np.ndarray]
     events: list[dict[str, Any]]
     peer: dict[str, int] | None = None
     signal: int | None = None
@@ -335,6 +378,8 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
         v = getattr(o, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"{name}: expected a finite positive number, got {v!r}")
+    if not (o.max_command_age_s > 0.0):  # NaN too
+        raise ValueError(f"max_command_age_s: expected a number > 0 (inf: no limit), got {o.max_command_age_s!r}")
     for name in ("stale_timeout_s", "hover_decay_s", "wait_peer_s"):
         v = getattr(o, name)
         if not (math.isfinite(v) and v >= 0.0):
@@ -404,17 +449,23 @@ class _Logs:
         if self._events is not None:
             self._events.write(json.dumps(entry) + "\n")
 
-    def flush_rows(self, rows: array) -> None:
-        """Append the rows logged since the last flush (same text as ``write_timeseries``)."""
+    def flush_rows(self, rows: array, ages: array) -> None:
+        """Append the rows logged since the last flush (same text as ``write_timeseries``) and drop them
+        from ``rows``: of a written row only its ``cmd_age_s`` stays in memory, appended to ``ages`` if
+        finite (the summary's quantiles need no more). Without ``out_dir`` nothing is written and ``rows``
+        keeps every row."""
         if self._csv is None:
             return
         nc = self.n_cols
         n = len(rows) // nc
-        if n > self.rows_written:
-            values = rows[self.rows_written * nc : n * nc].tolist()
+        if n:
+            values = rows[: n * nc].tolist()
             lines = [",".join([repr(v) for v in values[i : i + nc]]) for i in range(0, len(values), nc)]
             self._csv.write("\n".join(lines) + "\n")
-            self.rows_written = n
+            finite = math.isfinite
+            ages.extend([a for a in rows[_AGE_COL : n * nc : nc] if finite(a)])
+            del rows[: n * nc]  # the same array object: the step loop holds its bound extend
+            self.rows_written += n
         self._csv.flush()
         self._events.flush()
 
@@ -439,38 +490,42 @@ class _Logs:
 # received SET_ACTUATOR_CONTROL_TARGET message itself (sized by its frame, ``get_msgbuf()``).
 
 
-def _send_frames(ep: Endpoint, frames: list[tuple[bytes, int, int]]) -> None:
-    """Write the frames of down-link entries ``(frame, sample, usec)`` in one datagram (more only above
-    ``_DATAGRAM_MAX_BYTES``), counted and logged to the tlog as :meth:`Endpoint.send_many` does it.
+def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
+    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``), counted
+    and logged to the tlog as :meth:`Endpoint.send_many` does it.
 
     Endpoint has no call for pre-framed bytes: this writes through its socket writer (as ``send_many``
     does) and its tlog file. The frames keep the sequence numbers they were given when offered to the link,
     so the receiver's sequence-gap loss detection sees what the link lost.
     """
-    bufs = [f[0] for f in frames]
-    if sum(map(len, bufs)) <= _DATAGRAM_MAX_BYTES:
-        chunks = [bufs]
-    else:
-        chunks = [[]]
-        size = 0
-        for f in bufs:
-            if size + len(f) > _DATAGRAM_MAX_BYTES and chunks[-1]:
-                chunks.append([])
-                size = 0
-            chunks[-1].append(f)
-            size += len(f)
-    write = ep._write  # noqa: SLF001 (see the docstring)
-    for chunk in chunks:
-        try:
-            write(b"".join(chunk))
-        except OSError as exc:
-            ep.stats[f"send_error_{exc.errno}"] += 1
-            continue
-        ep.stats["sent"] += len(chunk)
-        tlog = ep._tlog  # noqa: SLF001 (see the docstring)
-        if tlog is not None:
-            stamp = ep.clock_us().to_bytes(8, "big")
-            tlog.write(b"".join([stamp + f for f in chunk]))
+    datagram = b"".join(bufs)
+    if len(datagram) > _DATAGRAM_MAX_BYTES and len(bufs) > 1:  # a backlog of many steps: rare
+        for chunk in _datagram_chunks(bufs):
+            _send_frames(ep, chunk)
+        return
+    try:
+        ep._write(datagram)  # noqa: SLF001 (see the docstring)
+    except OSError as exc:
+        ep.stats[f"send_error_{exc.errno}"] += 1
+        return
+    ep.stats["sent"] += len(bufs)
+    tlog = ep._tlog  # noqa: SLF001 (see the docstring)
+    if tlog is not None:
+        stamp = ep.clock_us().to_bytes(8, "big")
+        tlog.write(stamp + stamp.join(bufs))  # one tlog entry per frame, all with the datagram's time stamp
+
+
+def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
+    """``bufs`` split, in order, into runs of at most ``_DATAGRAM_MAX_BYTES`` (a larger frame alone)."""
+    chunks: list[list[bytes]] = [[]]
+    size = 0
+    for f in bufs:
+        if size + len(f) > _DATAGRAM_MAX_BYTES and chunks[-1]:
+            chunks.append([])
+            size = 0
+        chunks[-1].append(f)
+        size += len(f)
+    return chunks
 
 
 def _quantiles(values: np.ndarray) -> dict[str, Any]:
@@ -503,7 +558,12 @@ class _Server:
             bookkeeping=False, signing_key=options.signing_key,
         )
         self.commanders = options.commanders(None)  # fixed at the first peer HEARTBEAT without an allow-list
+        # The logged rows not yet written to vehicle.csv (every row without out_dir), and the finite cmd_age_s
+        # of those written, in step order (8 bytes a step instead of a whole row of 24 floats).
         self.rows = array("d")
+        self.ages = array("d")
+        self._next_summary = 0.0  # wall time of the next running summary (_flush)
+        _quantiles(np.zeros(1))  # numpy's first percentile costs ~25 ms (lazy set-up): not in the step loop
         # The scenario's link, emulated in sim time (lockstep, freerun) unless ideal (pass-through).
         link = spec.link
         self.link_mode = "none" if self.clock == "realtime" else "sim_time"
@@ -514,7 +574,7 @@ class _Server:
         self.up: LinkDirection | None = LinkDirection(link.up, self.seed_up) if emulate else None
         self.newest_delivered = -1  # emulated link: newest sample whose ATTITUDE reached the socket
         self.rx_new = False  # emulated link: a command reached the socket since the last step
-        self.rx_sample = -1  # ... and the sample it answers (-1: not one of ours)
+        self.rx_usec = -1  # ... and the last one's time_usec (its sample is looked up only when free-running)
         self.unsolicited = 0  # emulated link: commands that reached the socket while none was awaited
         # Link and command bookkeeping (mutated by _handle).
         self.peer: dict[str, int] | None = None
@@ -596,16 +656,20 @@ class _Server:
             self._refuse(exc.reason, str(exc))
             return
         usec = m.time_usec
+        j = self.step_k if current else self._sample_of(usec)
+        sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
+        if not current and self.step_k * self.period_s - sample_t > self.o.max_command_age_s + 1e-9:
+            self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
+                                    f"(max_command_age_s {self.o.max_command_age_s:g})")
+            return
         self.cmd_accepted += 1
         self.cmd_rpm = rpm
         self.cmd_new = True
         if current:
             self.matched = True
-            j = self.cmd_sample = self.step_k
-        else:
-            j = self.cmd_sample = self._sample_of(usec)
+        self.cmd_sample = j
         self.cmd_time_s = usec_to_s(usec)
-        self.cmd_sample_t = j * self.period_s if j >= 0 else self.cmd_time_s
+        self.cmd_sample_t = sample_t
 
     def _arrive(self, m: Any) -> None:
         """Emulated link: a SET_ACTUATOR_CONTROL_TARGET reached the socket at the current step's sim time.
@@ -628,13 +692,19 @@ class _Server:
                 self.logs.event(self.step_k * self.period_s, "unsolicited_answer",
                                 {"time_usec": usec, "waiting_for_usec": self.want_usec, "first": True})
         self.rx_new = True
-        self.rx_sample = self._sample_of(usec)
+        self.rx_usec = usec  # which sample it answers matters only to a free-running loop, which looks it up
         self.up.submit(self.step_k * self.period_s, m, _UP_TYPE, len(m.get_msgbuf()))  # type: ignore[union-attr]
 
-    def _deliver_commands(self, t_s: float) -> None:
-        """Emulated link: validate and apply, in delivery order, every command the up direction has due."""
+    def _deliver_commands(self, t_s: float, answer_usec: int) -> None:
+        """Emulated link: validate and apply, in delivery order, every command the up direction has due.
+
+        ``answer_usec`` is the answer key of this step's own sample (``time_boot_ms * 1000``). A command
+        bearing it (possible only when the link delayed neither the sample nor the answer) is passed as
+        ``current``, so its sample is this step's without the search of :meth:`_sample_of` (the ideal
+        path's shortcut in :meth:`_handle`); the other effect of ``current``, setting ``matched``, is moot
+        once the step's wait is over."""
         for m in self.up.pop_due(t_s):  # type: ignore[union-attr]
-            self._accept_command(m, False)
+            self._accept_command(m, m.time_usec == answer_usec)
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
@@ -702,7 +772,7 @@ class _Server:
                 )
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
-            if ep.wait(min(deadline, self._hb_wall_next) - now):
+            if ep.wait(min(deadline, self._hb_wall_next, now + _MAX_WAIT_SLICE_S) - now):  # a signal: soon
                 self._handle(ep.poll(True))
 
     def run(self, ready: Callable[[dict], None] | None,
@@ -888,12 +958,14 @@ class _Server:
                 frames = down.pop_due(t)
                 if frames:
                     newest = self.newest_delivered
-                    for f in frames:
-                        if f[1] > newest:
-                            newest = f[1]
-                            want = f[2] // 1000
+                    bufs = []
+                    for buf, sample, usec in frames:
+                        bufs.append(buf)
+                        if sample > newest:
+                            newest = sample
+                            want = usec // 1000
                     self.newest_delivered = newest
-                    _send_frames(ep, frames)
+                    _send_frames(ep, bufs)
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
@@ -902,11 +974,11 @@ class _Server:
                 if free:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
                     handle(poll())
-                    if (self.rx_new and self.rx_sample >= timeout_k) if link else (
+                    if (self.rx_new and self._sample_of(self.rx_usec) >= timeout_k) if link else (
                             self.cmd_new and self.cmd_sample >= timeout_k):
                         free = False
                         self.lockstep_resumes += 1
-                        answered = self.rx_sample * period if link else self.cmd_time_s
+                        answered = self._sample_of(self.rx_usec) * period if link else self.cmd_time_s
                         logs.event(t, "lockstep_resumed", {"answered_t_s": answered})
                     else:
                         self.free_steps += 1
@@ -935,9 +1007,9 @@ class _Server:
                             self._heartbeat(_MAV_STATE_ACTIVE)
             else:
                 handle(poll())
-            if link:  # _deliver_commands, inline
+            if link:  # _deliver_commands, inline (current: the command answers this step's sample)
                 for m in up_pop(t):
-                    accept(m, False)
+                    accept(m, m.time_usec == ms * 1000)
             # -- choose the rotor speeds (stale policy)
             if self.cmd_new:
                 self.cmd_new = False
@@ -1025,8 +1097,12 @@ class _Server:
         stats = dict(self.endpoint.stats)
         bad_by_reason = {k.split(":", 1)[1]: v for k, v in stats.items() if k.startswith("bad_data:")}
         errors = {k: v for k, v in stats.items() if k.startswith(("send_error", "recv_error"))}
-        ages = np.array(self.rows[_AGE_COL :: len(SERVER_COLUMNS)])  # a copy: the array keeps growing
+        ages = np.array(self.rows[_AGE_COL :: len(SERVER_COLUMNS)])  # not yet written (all without out_dir)
         ages = ages[np.isfinite(ages)]
+        if self.ages:  # those written before them: every step's, in order (no copy when all are written)
+            ages = np.concatenate((np.frombuffer(self.ages), ages)) if ages.size else np.frombuffer(self.ages)
+        age_stats = _quantiles(ages)
+        del ages  # may be a view of self.ages: released before the array grows again
         return {
             "status": status,
             "message": message,
@@ -1052,7 +1128,7 @@ class _Server:
                 "applied": self.cmd_applied,
                 "refused": dict(self.refused),
                 "refused_total": sum(self.refused.values()),
-                "cmd_age_s": _quantiles(ages),  # over the steps with a command in effect
+                "cmd_age_s": age_stats,  # over the steps with a command in effect
             },
             "other_messages": dict(self.other_messages),
             "lockstep": {
@@ -1137,7 +1213,15 @@ class _Server:
         return stats
 
     def _flush(self, running: bool) -> None:
-        self.logs.flush_rows(self.rows)
+        self.logs.flush_rows(self.rows, self.ages)
+        if running:  # the rows at every call, the rest about once a second
+            now = time.monotonic()
+            if now < self._next_summary:
+                return
+            self._next_summary = now + _SUMMARY_INTERVAL_S
+        for direction in (self.down, self.up):  # a long run's link record, folded: the final summary is the same
+            if direction is not None and direction.recorded >= _LINK_RECORD_FOLD:
+                direction.fold_record()
         self.endpoint.flush_tlog()
         if running:
             self.logs.write_summary(self._summary("running", "the run is in progress"))
@@ -1170,9 +1254,12 @@ class _Server:
         self._flush(running=False)
         summary = self._summary(label, self.message)
         self.logs.write_summary(summary)
-        n = len(self.rows) // len(SERVER_COLUMNS)
-        arr = np.frombuffer(self.rows, dtype=float).reshape(n, len(SERVER_COLUMNS)).copy()
-        data = {c: arr[:, i] for i, c in enumerate(SERVER_COLUMNS)}
+        if self.logs.out_dir is not None:  # the rows are in vehicle.csv only: read back when first asked for
+            data: Mapping[str, np.ndarray] = _CsvColumns(self.logs.files["vehicle_csv"], SERVER_COLUMNS)
+        else:
+            n = len(self.rows) // len(SERVER_COLUMNS)
+            arr = np.frombuffer(self.rows, dtype=float).reshape(n, len(SERVER_COLUMNS)).copy()
+            data = {c: arr[:, i] for i, c in enumerate(SERVER_COLUMNS)}
         return ServerResult(
             self.status, self.message, summary, SERVER_COLUMNS, data, self.logs.events, self.peer, self.signal,
             self.logs.out_dir, dict(self.logs.files),
@@ -1247,6 +1334,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="what the rotors do without a fresh command")
     p.add_argument("--stale-timeout", type=float, default=d.stale_timeout_s, metavar="S",
                    help="sim time without a fresh command before the stale policy acts")
+    p.add_argument("--max-command-age", type=float, default=d.max_command_age_s, metavar="S",
+                   help="refuse a command answering a sample older than this (sim s; inf: no limit)")
     p.add_argument("--hover-decay", type=float, default=d.hover_decay_s, metavar="S",
                    help="stale policy hover: time constant of the decay to hover speed")
     p.add_argument("--wait-peer", type=float, default=d.wait_peer_s, metavar="S",
@@ -1317,7 +1406,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
             url=args.connect, clock=args.clock, speedup=args.speedup, system_id=args.sysid,
             component_id=args.compid, attitude_rate_hz=args.attitude_rate, rotor_group=args.group,
             lockstep_timeout_s=args.lockstep_timeout, stale_policy=args.stale_policy,
-            stale_timeout_s=args.stale_timeout, hover_decay_s=args.hover_decay, wait_peer_s=args.wait_peer,
+            stale_timeout_s=args.stale_timeout, max_command_age_s=args.max_command_age, hover_decay_s=args.hover_decay, wait_peer_s=args.wait_peer,
             out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
             allow=tuple(args.allow) if args.allow else None, signing_key=load_key(args.signing_key_file),
         )

@@ -531,6 +531,53 @@ def test_direction_summary_configured_vs_observed() -> None:
     assert whole["observed"]["offered"] == 10000
 
 
+@settings(max_examples=40, deadline=None)
+@given(
+    spec_index=st.integers(0, len(_SPECS) - 1),
+    seed=st.integers(0, 2**32),
+    n=st.integers(0, 400),
+    folds=st.lists(st.integers(0, 400), max_size=6),
+)
+def test_fold_record_keeps_the_summary_exact(spec_index: int, seed: int, n: int, folds: list[int]) -> None:
+    """A direction whose record is folded now and then (the flight model's long runs) summarises exactly
+    as one that kept every message's record: delays, loss runs (also across a fold), counts."""
+    spec = _SPECS[spec_index]
+    kept, folded = LinkDirection(spec, seed), LinkDirection(spec, seed)
+    at = set(folds)
+    for link in (kept, folded):
+        for k in range(n):
+            if link is folded and k in at:
+                folded.fold_record()
+            t = k * 0.004
+            link.submit(t, bytes(30), "ATTITUDE")
+            link.submit(t, bytes(40), "ATTITUDE_QUATERNION")
+            if k % 7 == 0:
+                link.submit(t, bytes(12), "HEARTBEAT")
+    if n in at:
+        folded.fold_record()
+    for msg_type in ("ATTITUDE", "ATTITUDE_QUATERNION", "HEARTBEAT", "SYSTEM_TIME", None):
+        a, b = direction_summary(kept, spec, msg_type), direction_summary(folded, spec, msg_type)
+        assert json.dumps(a) == json.dumps(b), msg_type  # bit for bit (floats by repr)
+    if at & set(range(n + 1)):
+        with pytest.raises(RuntimeError, match="folded"):
+            folded.fates()
+        assert folded.recorded <= kept.recorded
+
+
+def test_fold_record_joins_a_loss_run_across_folds() -> None:
+    spec = DirectionSpec(loss=LossSpec("bernoulli", rate=0.5))
+    kept, folded = LinkDirection(spec, 3), LinkDirection(spec, 3)
+    for k in range(2000):
+        for link in (kept, folded):
+            link.submit(k * 0.01, bytes(40), "ATTITUDE")
+        folded.fold_record()  # after every message: every run spans folds
+    runs = kept.loss_runs("ATTITUDE")
+    observed = direction_summary(folded, spec, "ATTITUDE")["observed"]
+    assert max(runs) >= 5 and observed["longest_burst"] == max(runs)
+    assert observed["mean_burst"] == sum(runs) / len(runs)
+    assert folded.recorded == 0
+
+
 def test_direction_summary_of_an_unknown_type_is_empty() -> None:
     link = offer(DirectionSpec(), 10)
     summary = direction_summary(link, DirectionSpec(), "GPS_RAW_INT")

@@ -209,7 +209,7 @@ def session(tmp_path_factory) -> Session:
         "non_finite": [((1, 1), 0, (math.nan, h, h, h)), ((1, 1), 0, (h, math.inf, h, h))],
         "out_of_range": [((1, 1), 0, (1.5, h, h, h)), ((1, 1), 0, (h, h, h, -0.1))],
     }
-    s = Session(out, 0, [], "", refused_sent=dict.fromkeys(["not_allowed", *bad], 0), good_controls=good)
+    s = Session(out, 0, [], "", refused_sent=dict.fromkeys(["not_allowed", *bad, "too_old"], 0), good_controls=good)
     # A stranger: not the first peer whose HEARTBEAT the vehicle heard (our client), so not a commander.
     stranger = Client(port, system=1, component=190)
     garbage = garbage_frames(client.mav)
@@ -238,6 +238,9 @@ def session(tmp_path_factory) -> Session:
                         s.garbage_sent[reason] += 1
                     stranger.command(usec, (1.0, 1.0, 0.0, 0.0))  # valid in every other respect
                     s.refused_sent["not_allowed"] += 1
+                    if usec >= 600_000:  # the answer to a sample 0.6 s old (max_command_age_s 0.5)
+                        client.command(usec - 600_000, (1.0, 1.0, 0.0, 0.0))
+                        s.refused_sent["too_old"] += 1
                 client.command(usec, good)
                 s.good_sent += 1
             elif mtype == "ATTITUDE_QUATERNION":
@@ -675,3 +678,74 @@ def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
     assert np.all(result.data["stale_state"] == StaleState.WAITING)
     assert np.all(result.data["w1"] == spec.vehicle.hover_rpm)
     assert np.all(np.isnan(result.data["cmd_time_s"]))
+
+
+# --------------------------------------------------------------------------------------------------
+# Memory of a long run: what is written leaves memory, and nothing logged changes
+
+
+_VOLATILE = ("wall_time_s", "cpu_time_s", "realtime_factor", "loop_wall_s", "loop_steps_per_s", "loop_cpu_s", "url",
+             "peer_heartbeats", "endpoint")
+
+
+def _serve_answered(out_dir, monkeypatch, flush_s: float, fold: int):
+    """Scenario quick for 3 s in lockstep through a lossy, delaying emulated link, answered by a pymavlink
+    client in a thread; the log flush and the link-record fold at the given cadence. (result, server)."""
+    import threading
+
+    import sitl.mavlink_server as ms
+    from sitl.runner import resolve_spec
+
+    monkeypatch.setattr(ms, "_FLUSH_INTERVAL_S", flush_s)
+    monkeypatch.setattr(ms, "_SUMMARY_INTERVAL_S", flush_s)
+    monkeypatch.setattr(ms, "_LINK_RECORD_FOLD", fold)
+    servers = []
+    real_init = ms._Server.__init__
+
+    def init(self, *args, **kwargs):
+        real_init(self, *args, **kwargs)
+        servers.append(self)
+
+    monkeypatch.setattr(ms._Server, "__init__", init)
+    spec = resolve_spec(QUICK, None, None, {"duration_s": 3, "link.both.loss.kind": "bernoulli",
+                                             "link.both.loss.rate": 0.2, "link.both.latency_s": 0.015})
+    port = free_udp_port()
+    client = Client(port)
+    peer = threading.Thread(target=serve_until_poweroff, args=(client, lambda k: True), daemon=True)
+    peer.start()
+    try:
+        result = ms.serve(spec, ms.ServerOptions(f"udpin:127.0.0.1:{port}", clock="lockstep", out_dir=out_dir))
+        peer.join(TIMEOUT_S)
+    finally:
+        client.close()
+    return result, servers[0]
+
+
+def test_written_rows_and_the_link_record_leave_memory_and_the_logs_stay_the_same(tmp_path, monkeypatch):
+    """Flushing every step (rows written are dropped, the link's record folded, the running summary rewritten
+    from the ages kept) gives the same vehicle.csv, the same summary and the same ``ServerResult.data`` (read
+    back from the CSV) as one flush at the end; without ``out_dir`` the data come from memory, the same."""
+    often, srv = _serve_answered(tmp_path / "often", monkeypatch, 0.0, 1)
+    once, _ = _serve_answered(tmp_path / "once", monkeypatch, 1e9, 1 << 62)
+    assert often.summary["steps"] == once.summary["steps"] == 300
+    assert srv.logs.rows_written == 300 and len(srv.rows) == 0  # nothing but the ages kept
+    assert len(srv.ages) == often.summary["commands"]["cmd_age_s"]["n"] > 200
+    assert srv.down.recorded == 0 and srv.down._folded is not None  # folded at every flush
+    assert (tmp_path / "often" / "vehicle.csv").read_bytes() == (tmp_path / "once" / "vehicle.csv").read_bytes()
+
+    def stable(path):
+        s = json.loads(path.read_text())
+        return {k: v for k, v in s.items() if k not in _VOLATILE}
+
+    a, b = stable(tmp_path / "often" / "vehicle_summary.json"), stable(tmp_path / "once" / "vehicle_summary.json")
+    assert a == b
+    assert a["link"]["down"]["observed"]["lost"] > 30 and a["commands"]["cmd_age_s"]["max"] >= 0.04
+    assert list(often.data) == list(once.data)
+    for name in often.columns:
+        np.testing.assert_array_equal(often.data[name], once.data[name], err_msg=name)
+    # Without out_dir the rows stay in memory and are the data; the same values.
+    mem, _ = _serve_answered(None, monkeypatch, 0.0, 1)
+    assert isinstance(mem.data, dict) and not isinstance(once.data, dict)
+    for name in often.columns:
+        np.testing.assert_array_equal(mem.data[name], once.data[name], err_msg=name)
+    assert mem.summary["commands"] == once.summary["commands"]
