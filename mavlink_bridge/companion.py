@@ -704,6 +704,8 @@ class _Companion:
                 if dt > self._window_max:
                     self._window_max = dt
             if self.poweroff:
+                if stop.received is not None:  # both at once: the signal is why this process stops
+                    return (CompanionExit.INTERRUPTED if stop.received == signal.SIGINT else CompanionExit.TERMINATED), ""
                 return CompanionExit.POWEROFF, ""
 
     def _no_heartbeat_message(self) -> str:

@@ -19,6 +19,7 @@ handles like Ctrl-C (logs closed), when the launcher is killed.
 
 from __future__ import annotations
 
+import gc
 import io
 import json
 import os
@@ -36,6 +37,7 @@ from mavlink_bridge.signals import PARENT_PID_ENV
 __all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "preload", "STDERR_TAIL_LINES"]
 
 STDERR_TAIL_LINES = 15
+_STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
 SPAWN_MODES = ("auto", "fork", "exec")
 
 
@@ -74,10 +76,21 @@ class ForkedProcess:
                 stream.flush()  # what is buffered here must not be written twice
             except (OSError, ValueError):
                 pass
-        pid = os.fork()
-        if pid == 0:  # the child: never returns
-            os.close(r)
-            _child_main(argv, w, stderr_fd, env)
+        # SIGINT and SIGTERM are held from before the fork until the child has its own handlers: one sent to
+        # the new child in between must not meet a handler copied from the launcher (which may just note
+        # it, and the note dies with the copy): it waits, and then stops the child as in a fresh process.
+        held = signal.pthread_sigmask(signal.SIG_BLOCK, _STOP_SIGNALS)
+        # The child starts with every object of ours frozen (out of the garbage collector's reach): a
+        # collection in the child would otherwise write to, and so copy, most of the pages it shares.
+        gc.freeze()
+        try:
+            pid = os.fork()
+            if pid == 0:  # the child: never returns
+                os.close(r)
+                _child_main(argv, w, stderr_fd, env, held)
+        finally:
+            gc.unfreeze()  # here, in the launcher: its objects are collectable again
+            signal.pthread_sigmask(signal.SIG_SETMASK, held)
         os.close(w)
         self.pid = pid
         self.args = argv
@@ -114,8 +127,12 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
-def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[str, str]) -> None:
-    """In the forked child: standard streams, signals and environment of a fresh process, then the command."""
+def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[str, str],
+                mask: Any = frozenset()) -> None:
+    """In the forked child: standard streams, signals and environment of a fresh process, then the command.
+
+    ``mask``: the signal mask to restore once the default handlers are in place (SIGINT and SIGTERM were
+    held across the fork: :class:`ForkedProcess`)."""
     code = 1
     try:
         devnull = os.open(os.devnull, os.O_RDONLY)
@@ -130,6 +147,7 @@ def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[st
         for signum in (signal.SIGINT, signal.SIGTERM):
             signal.signal(signum, signal.SIG_DFL if signum == signal.SIGTERM else signal.default_int_handler)
         signal.set_wakeup_fd(-1)
+        signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a stop held since the fork is acted on now
         _set_process_name(f"aismc-{argv[0]}")
         os.environ.clear()
         os.environ.update(env)

@@ -1,13 +1,15 @@
 """The ``aismc-sitl`` command: a thin argparse layer over the Python API.
 
 Exit codes: 0 success; 1 a run diverged or failed its criteria (``run``) or a child process failed;
-2 bad input (scenario, gains, arguments), with one message naming what was wrong.
+2 bad input (scenario, gains, arguments), with one message naming what was wrong; 130 after SIGINT
+(Ctrl-C) and 143 after SIGTERM, once the children are stopped and the logs written.
 """
 
 from __future__ import annotations
 
 import argparse
 import json
+import signal
 import sys
 import time
 from pathlib import Path
@@ -155,6 +157,21 @@ def cmd_compare(args: argparse.Namespace) -> int:
     return EXIT_OK
 
 
+def cmd_merge(args: argparse.Namespace) -> int:
+    from .launcher import recover
+
+    try:
+        result = recover(args.out_dir, wait_s=args.wait)
+    except RuntimeError as exc:
+        print(f"aismc-sitl: error: {exc}", file=sys.stderr)
+        return EXIT_FAILED
+    s = result.summary
+    print(f"{s['scenario']} / {s['controller']}: {s['status']}: {s['message']}")
+    print(f"  {len(result.data['t'])} steps; failure: {s.get('failure')}")
+    print(f"  wrote {Path(args.out_dir) / 'timeseries.csv'} and {Path(args.out_dir) / 'summary.json'}")
+    return EXIT_OK
+
+
 def build_parser() -> argparse.ArgumentParser:
     fmt = argparse.ArgumentDefaultsHelpFormatter
     parser = argparse.ArgumentParser(prog="aismc-sitl", description=__doc__.splitlines()[0], formatter_class=fmt)
@@ -181,6 +198,13 @@ def build_parser() -> argparse.ArgumentParser:
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("merge", formatter_class=fmt,
+                       help="merge a MAVLink run's logs into timeseries.csv and summary.json (its launcher died first)")
+    p.add_argument("out_dir", metavar="OUT_DIR", help="the run's output folder")
+    p.add_argument("--wait", type=float, default=10.0, metavar="S",
+                   help="wall seconds to wait for children of the run still running")
+    p.set_defaults(func=cmd_merge)
 
     from mavlink_bridge.companion import add_parser as add_companion
     from mavlink_bridge.relay import add_parser as add_relay
@@ -210,9 +234,11 @@ def main(argv: Sequence[str] | None = None) -> int:
         if exc.result is not None and exc.result.out_dir is not None:
             print(f"aismc-sitl: the logs up to the failure are in {exc.result.out_dir}", file=sys.stderr)
         return EXIT_FAILED
-    except KeyboardInterrupt:
-        print("aismc-sitl: interrupted", file=sys.stderr)
-        return 130
+    except KeyboardInterrupt as exc:  # launcher.RunStopped names SIGINT or SIGTERM; a plain one is Ctrl-C
+        signum = getattr(exc, "signum", signal.SIGINT)
+        how = "interrupted" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+        print(f"aismc-sitl: {how}", file=sys.stderr)
+        return 128 + signum
 
 
 if __name__ == "__main__":  # pragma: no cover

@@ -15,8 +15,13 @@ model gets an ideal link. ``summary.json`` then carries ``link.relay`` (``relay_
 every MAVLink run a flat ``link_observed`` block (:func:`link_observed`) for sweep rows.
 
 Failure handling: a child that dies is reported by name with its exit status and the last lines of its
-stderr (``ChildFailed``); what was logged up to then is merged and kept. Ctrl-C stops both children
-and keeps the logs; a child never outlives the launcher, even a killed one (:mod:`sitl.children`). In
+stderr (``ChildFailed``); what was logged up to then is merged and kept. SIGINT (Ctrl-C) and SIGTERM stop
+every child and keep the logs, merged, then raise :class:`RunStopped` (a ``KeyboardInterrupt``): the
+launcher takes them over for the run only where they are at their defaults, in the main thread (a caller
+with handlers of its own, such as a sweep worker, keeps them); a signal while a child is being started, or
+while the children are stopped and the logs merged, is noted and acted on after that, never mid-way. A
+child never outlives the launcher, even a killed one (:mod:`sitl.children`); if the launcher itself was
+killed, :func:`recover` (``aismc-sitl merge OUT_DIR``) merges what the children wrote. In
 lockstep on Linux both children are pinned to one CPU by default: the loop is strictly sequential, and a
 round trip within one core avoids cross-core wake-ups.
 
@@ -33,15 +38,18 @@ processes (``spawn``, :mod:`sitl.children`); the runs are the same bit for bit, 
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import json
 import math
 import os
 import select
+import signal
 import socket
 import subprocess
 import sys
 import tempfile
+import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -66,7 +74,8 @@ from .runner import (
 )
 from .spec import ScenarioSpec
 
-__all__ = ["run_mavlink", "merge_logs", "link_observed", "ChildFailed", "free_udp_port", "LauncherOptions"]
+__all__ = ["run_mavlink", "merge_logs", "recover", "link_observed", "ChildFailed", "RunStopped", "free_udp_port",
+           "LauncherOptions"]
 
 _MSG_ATTITUDE = 30  # MAVLink common MAVLINK_MSG_ID_ATTITUDE
 
@@ -80,6 +89,69 @@ class ChildFailed(RuntimeError):
         self.returncodes = dict(returncodes or {})
 
 
+class RunStopped(KeyboardInterrupt):
+    """The run was stopped by SIGINT or SIGTERM (``signum``); the children were stopped and the logs merged
+    and written first. A ``KeyboardInterrupt``, so code that handles Ctrl-C handles both."""
+
+    def __init__(self, signum: int):
+        super().__init__(signal.Signals(signum).name)
+        self.signum = signum
+
+
+class _StopSignals:
+    """SIGINT and SIGTERM during :func:`run_mavlink`: a stop of the run, not a death mid-way.
+
+    Installed only over the defaults (SIGINT's ``KeyboardInterrupt``; SIGTERM's immediate death, which
+    would leave the logs unmerged) and only in the main thread. The first signal raises
+    :class:`RunStopped` where the launcher is, except inside :meth:`deferred` (starting a child: the
+    fork or exec must not be cut between the new process and its record) and after :meth:`finishing`
+    (stopping the children and merging the logs); there it is noted and raised at the end of the section,
+    or by the caller. Later signals are only noted: the shutdown they ask for is already under way."""
+
+    def __init__(self) -> None:
+        self.signum: int | None = None
+        self._depth = 0
+        self._finishing = False
+        self._previous: dict[int, Any] = {}
+
+    def __enter__(self) -> "_StopSignals":
+        if threading.current_thread() is threading.main_thread():
+            for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
+                if signal.getsignal(signum) is default:
+                    self._previous[signum] = signal.signal(signum, self._handle)
+        return self
+
+    def __exit__(self, *exc: object) -> None:
+        for signum, handler in self._previous.items():
+            signal.signal(signum, handler)
+        self._previous.clear()
+
+    def _handle(self, signum: int, _frame: Any) -> None:
+        if self.signum is not None:
+            return
+        self.signum = signum
+        if not self._depth and not self._finishing:
+            raise RunStopped(signum)
+
+    @contextlib.contextmanager
+    def deferred(self):
+        self._depth += 1
+        try:
+            yield
+        finally:
+            self._depth -= 1
+        if not self._depth and not self._finishing and self.signum is not None:
+            raise RunStopped(self.signum)
+
+    def finishing(self) -> None:
+        self._finishing = True
+
+
+def _stop_message(signum: int) -> str:
+    how = "interrupted (Ctrl-C, SIGINT)" if signum == signal.SIGINT else f"stopped by {signal.Signals(signum).name}"
+    return f"{how}: every child stopped, logs kept"
+
+
 @dataclass(frozen=True)
 class LauncherOptions:
     clock: str | None = None  # None: the scenario's clock
@@ -91,6 +163,7 @@ class LauncherOptions:
     lockstep_timeout_s: float = 1.0
     stale_policy: str = "hover"
     stale_timeout_s: float = 0.1
+    max_command_age_s: float = 0.5
     verbose: bool = False
     spawn: str = "auto"  # how children start: fork | exec | auto (sitl.children)
     signing: bool = False  # MAVLink 2 signing between the children with a fresh per-run key
@@ -162,6 +235,7 @@ def run_mavlink(
     sim_argv = [sys.executable, "-m", "sitl.cli", "sim", "--connect", sim_connect, "--clock", clock,
                 "--speedup", repr(opts.speedup), "--lockstep-timeout", repr(opts.lockstep_timeout_s),
                 "--stale-policy", opts.stale_policy, "--stale-timeout", repr(opts.stale_timeout_s),
+                "--max-command-age", repr(opts.max_command_age_s),
                 "--wait-peer", repr(opts.ready_timeout_s), *allow, *common, *pin_args]
     comp_argv = [sys.executable, "-m", "sitl.cli", "companion", "--connect", f"udpout:{comp_url}",
                  "--heartbeat-timeout", repr(opts.ready_timeout_s), *common, *pin_args]
@@ -176,43 +250,52 @@ def run_mavlink(
     children: list[Child] = []
     wall0 = time.perf_counter()
     failure: str | None = None
-    interrupted = False
-    try:
-        relay: Child | None = None
-        if relay_argv is not None:
-            # First, and ready before the others start: a heartbeat sent to a relay not yet listening is lost.
-            relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
-            children.append(relay)
-            failure = _wait_ready([relay], opts.ready_timeout_s)
-        if failure is None:
-            sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
-            children.append(sim)
-            comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
-            children.append(comp)
-            _write_processes(out, children)
-            failure = _wait_ready([sim, comp], opts.ready_timeout_s)
-        if failure is None and on_started is not None:
-            on_started({c.name: c.pid for c in children})
-        if failure is None:
-            failure = _supervise(sim, comp, spec, clock, opts, progress, relay)
-    except KeyboardInterrupt:
-        interrupted = True
-        failure = "interrupted (Ctrl-C): both children stopped, logs kept"
-    finally:
-        for child in reversed(children):
-            child.stop()
-    wall = time.perf_counter() - wall0
-    codes = {c.name: c.proc.returncode for c in children}
-    result = merge_logs(spec, out, wall_time_s=wall, clock=clock, pinned=pin, children=codes,
-                        spawn=spawn, signing=key is not None, failure=failure)
-    if tmp is None:
-        result.write(out)  # also on failure: what was logged up to then is kept
-    else:
-        result.out_dir = None
-        result.extra_files = {}
-        tmp.cleanup()
-    if interrupted:
-        raise KeyboardInterrupt
+    stopped_by: int | None = None
+    stops = _StopSignals()
+    with stops:
+        try:
+            relay: Child | None = None
+            if relay_argv is not None:
+                # First, and ready before the others start: a heartbeat sent to a relay not yet listening is lost.
+                with stops.deferred():
+                    relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
+                    children.append(relay)
+                    _write_processes(out, children)
+                failure = _wait_ready([relay], opts.ready_timeout_s)
+            if failure is None:
+                with stops.deferred():
+                    sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
+                    children.append(sim)
+                    comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
+                    children.append(comp)
+                    _write_processes(out, children)
+                failure = _wait_ready([sim, comp], opts.ready_timeout_s)
+            if failure is None and on_started is not None:
+                on_started({c.name: c.pid for c in children})
+            if failure is None:
+                failure = _supervise(sim, comp, spec, clock, opts, progress, relay)
+        except KeyboardInterrupt as exc:  # RunStopped (our handlers), or a KeyboardInterrupt of the caller's
+            stopped_by = getattr(exc, "signum", signal.SIGINT)
+            failure = _stop_message(stopped_by)
+        finally:
+            stops.finishing()  # from here a signal is only noted: the children are stopped, the logs merged
+            for child in reversed(children):
+                child.stop()
+        if stopped_by is None and stops.signum is not None:  # arrived while the children were being stopped
+            stopped_by = stops.signum
+            failure = _stop_message(stopped_by) + (f" (after: {failure})" if failure else "")
+        wall = time.perf_counter() - wall0
+        codes = {c.name: c.proc.returncode for c in children}
+        result = merge_logs(spec, out, wall_time_s=wall, clock=clock, pinned=pin, children=codes,
+                            spawn=spawn, signing=key is not None, failure=failure)
+        if tmp is None:
+            result.write(out)  # also on failure: what was logged up to then is kept
+        else:
+            result.out_dir = None
+            result.extra_files = {}
+            tmp.cleanup()
+    if stopped_by is not None:
+        raise RunStopped(stopped_by)
     if failure is not None:
         raise ChildFailed(failure, result, codes)
     return result
@@ -356,6 +439,10 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
         # in effect is the last one applied.
     status = _status_from(vsum)
     message = (vsum or {}).get("message", "") if vsum else "the flight model wrote no summary"
+    if vsum is not None and vsum.get("status") == "running":
+        # Its last periodic summary (about once a wall second): the flight model never wrote its final one.
+        message = (f"the flight model ended without its final summary; the last one it wrote, at "
+                   f"t={float(vsum.get('simulated_s') or 0.0):.3f} s ({vsum.get('steps')} steps), says it was still running")
     failure = extra.pop("failure", None)
     summary_data = {k: v for k, v in data.items() if k in columns}
     summary = build_summary(spec, _fill_for_metrics(summary_data), status, message, transport="mavlink", **extra)
@@ -369,6 +456,67 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
     result.extra_files = {name: out / name for name in ("telemetry.tlog", "vehicle.csv", "companion.csv", "events.jsonl",
                                                         "relay.tlog", "relay_summary.json", "link.yaml") if (out / name).exists()}
     return result
+
+
+def recover(out_dir: str | Path, wait_s: float = 10.0) -> RunResult:
+    """Merge the logs of a run whose launcher died before it could (``aismc-sitl merge OUT_DIR``).
+
+    A killed launcher's children get SIGTERM and close their logs (``vehicle.csv``, ``companion.csv``,
+    the tlogs, their summaries), but ``timeseries.csv`` and ``summary.json`` are the launcher's. This
+    writes them from what is in ``out_dir``, as :func:`run_mavlink` would have: the resolved scenario
+    (``scenario.pickle``; with a relay, its link from ``link.yaml``), the children named in
+    ``processes.json`` and their logs, complete up to their last whole line. The summary gets
+    ``recovered: true`` and a ``failure`` saying why (an existing summary's ``failure`` is kept). Waits up
+    to ``wait_s`` for children still running (the launcher's death reaches them as a SIGTERM); RuntimeError
+    if one still is. FileNotFoundError if ``out_dir`` holds no run."""
+    from .runner import load_spec
+
+    out = Path(out_dir)
+    spec = load_spec(out / "scenario.pickle")
+    if (out / "link.yaml").exists():  # through the relay: the pickle holds the flight model's ideal link
+        from mavlink_bridge.relay import load_link
+
+        spec = dataclasses.replace(spec, link=load_link(out / "link.yaml"))
+    procs = _read_json(out / "processes.json") or {}
+    listed = procs.get("children", [])
+    deadline = time.monotonic() + wait_s
+    while True:
+        running = [f"{c['name']} (pid {c['pid']})" for c in listed if _pid_running(int(c["pid"]))]
+        if not running or time.monotonic() >= deadline:
+            break
+        time.sleep(0.05)
+    if running:
+        raise RuntimeError(f"{out}: {', '.join(running)} still running after {wait_s:g} s; "
+                           "merge the logs once the run has ended")
+    vsum = _read_json(out / "vehicle_summary.json") or {}
+    csum = _read_json(out / "companion_summary.json") or {}
+    old = _read_json(out / "summary.json") or {}
+    failure = old.get("failure") or (
+        f"the launcher (pid {procs.get('launcher_pid', '?')}) ended before it merged the logs; "
+        f"timeseries.csv and summary.json were recovered from the children's logs afterwards")
+    spawns = {c.get("spawn") for c in listed}
+    result = merge_logs(spec, out, wall_time_s=vsum.get("wall_time_s"), clock=vsum.get("clock", spec.clock),
+                        pinned=any("--cpu" in c.get("argv", ()) for c in listed),
+                        children={c["name"]: None for c in listed},
+                        spawn=spawns.pop() if len(spawns) == 1 else None,
+                        signing=bool((csum.get("signing") or {}).get("enabled", False)), failure=failure)
+    result.summary["recovered"] = True
+    result.write(out)
+    return result
+
+
+def _pid_running(pid: int) -> bool:
+    """The process exists and is not a zombie (one not yet reaped has ended for our purpose)."""
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    try:
+        return Path(f"/proc/{pid}/stat").read_text().rsplit(") ", 1)[1][:1] != "Z"
+    except (OSError, IndexError):
+        return True
 
 
 def link_observed(vsum: Mapping[str, Any] | None, rsum: Mapping[str, Any] | None = None) -> dict[str, Any]:
@@ -484,17 +632,35 @@ def _status_from(vsum: dict | None) -> ExitStatus:
 
 
 def _read_optional(path: Path) -> dict[str, np.ndarray] | None:
+    """A CSV log of a child, or None if there is none; complete up to its last whole line.
+
+    A child killed mid-write can leave a partial last line, which may even have every column (a number cut
+    short is still a number): a line without its newline is never read."""
     if not path.exists() or path.stat().st_size == 0:
         return None
-    try:
-        return read_timeseries(path)
-    except (ValueError, IndexError):
-        # A child killed mid-write can leave a partial last line: read what is whole.
-        lines = path.read_text().splitlines()
-        header = lines[0].split(",")
-        rows = [l.split(",") for l in lines[1:] if len(l.split(",")) == len(header)]
-        arr = np.array(rows, dtype=float).reshape(len(rows), len(header))
-        return {name: arr[:, i] for i, name in enumerate(header)}
+    with open(path, "rb") as fh:
+        fh.seek(-1, os.SEEK_END)
+        whole = fh.read(1) == b"\n"
+    if whole:
+        try:
+            return read_timeseries(path)
+        except (ValueError, IndexError):
+            pass
+    lines = path.read_text(encoding="ascii", errors="replace").split("\n")[:-1]  # what follows the last newline is cut
+    if not lines:
+        return None
+    header = lines[0].split(",")
+    rows = []
+    for line in lines[1:]:
+        fields = line.split(",")
+        if len(fields) != len(header):
+            continue
+        try:
+            rows.append([float(v) for v in fields])
+        except ValueError:
+            continue
+    arr = np.array(rows, dtype=float).reshape(len(rows), len(header))
+    return {name: arr[:, i] for i, name in enumerate(header)}
 
 
 def _read_json(path: Path) -> dict | None:

@@ -272,10 +272,10 @@ def _without_key(message: str, key: str | None) -> str:
 def _blame(message: str, keys: Iterable[str]) -> str | None:
     """The key a ``ValueError`` message names (the earliest, then longest, whole-word match), if any."""
     best: tuple[int, int, str] | None = None
-    for key in keys:
-        m = re.search(rf"(?<![\w]){re.escape(str(key))}(?![\w])", message)
+    for key in map(str, keys):  # YAML keys need not be strings (``0:``, ``null:``)
+        m = re.search(rf"(?<![\w]){re.escape(key)}(?![\w])", message)
         if m and (best is None or (m.start(), -len(key)) < (best[0], best[1])):
-            best = (m.start(), -len(key), str(key))
+            best = (m.start(), -len(key), key)
     return None if best is None else best[2]
 
 

@@ -405,6 +405,21 @@ def _claimed_cpu(preferred: int | None, index: int) -> Iterator[int | None]:
     yield cpus[index % len(cpus)]
 
 
+@contextlib.contextmanager
+def _worker_on(cpu: int | None) -> Iterator[None]:
+    """This worker on ``cpu`` too while its point runs: the point's launcher (start-up, supervision, the
+    merge of its logs) then shares the core of its own loop instead of taking turns on another point's."""
+    if cpu is None or not hasattr(os, "sched_setaffinity"):
+        yield
+        return
+    before = os.sched_getaffinity(0)
+    os.sched_setaffinity(0, {cpu})
+    try:
+        yield
+    finally:
+        os.sched_setaffinity(0, before)
+
+
 def _prepare(point: Point) -> None:
     """Empty the point's folder (no file of an earlier attempt survives) and write ``point.json``: the
     point, this attempt, this process's pid and the start time, which the sweep's watchdog reads."""
@@ -453,7 +468,7 @@ def run_point(point: Point) -> dict[str, Any]:
             _prepare(point)
         overrides = dict(point.overrides)
         pinning = _claimed_cpu(point.cpu, point.index) if point.transport == "mavlink" else contextlib.nullcontext()
-        with pinning as cpu:
+        with pinning as cpu, _worker_on(cpu):
             if point.transport == "mavlink":
                 opts = LauncherOptions(pin_cpu=cpu is not None, cpu=cpu or 0, run_timeout_s=point.timeout_s)
                 kwargs: dict[str, Any] = {"options": opts}

@@ -563,3 +563,18 @@ def test_runs_that_are_no_run_are_refused_before_they_start(scenarios_dir, overr
     key, value = parse_override(override)
     with pytest.raises(ScenarioError, match=problem):
         load_scenario(scenarios_dir / "examples" / "quick.yaml", overrides={key: value})
+
+
+def test_a_gains_file_key_that_is_not_a_string_is_named(tmp_path, scenarios_dir):
+    """``0:`` in a gains preset (found by tests/test_fuzz_scenario.py: the blame search took len() of the key)."""
+    import shutil
+
+    gains = tmp_path / "gains"
+    shutil.copytree(scenarios_dir / "gains", gains)
+    data = yaml.safe_load((gains / "aismc.yaml").read_text())
+    data["presets"]["paper"][0] = 1
+    (gains / "aismc.yaml").write_text(yaml.safe_dump(data))
+    source = tmp_path / "s.yaml"
+    source.write_text(f"name: t\nvehicle: {scenarios_dir / 'vehicles' / 'paper-quad.yaml'}\ncontroller: {{name: aismc}}\n")
+    with pytest.raises(ScenarioError, match=r"presets\.paper\.0: unknown aismc gain"):
+        load_scenario(source, gains_dir=gains)
