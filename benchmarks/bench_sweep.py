@@ -11,8 +11,8 @@ What is measured:
   every point's two-process MAVLink loop from process start to merged logs, ``sweep.csv``). Also printed:
   the median wall time of one point inside the sweep, the CPU seconds per point (this process and every
   finished descendant: pool workers, flight models, companions), how many cores the sequential sweep
-  already keeps busy (a point starts its two children in parallel, and their start-up is most of a short
-  point), and the ratio that CPU time allows: sequential wall / max(sequential wall / workers, its CPU s /
+  already keeps busy (before the children were forked from their worker, their start-up made a short
+  point keep 1.4 cores busy), and the ratio that CPU time allows: sequential wall / max(sequential wall / workers, its CPU s /
   usable cores), and how many cores other jobs on the machine kept busy meanwhile (``/proc/stat`` busy
   time minus this benchmark's own CPU time, over the wall time); the ceiling is printed again with only
   the cores those jobs left free. **Target: 2 workers >= 1.7x the runs per
