@@ -359,3 +359,64 @@ def test_without_signing_the_same_spoofing_rogue_does_move_the_vehicle(tmp_path)
             r.join(5)
     assert rogues[0].sent > 0
     assert (out / "timeseries.csv").read_bytes() != (base / "timeseries.csv").read_bytes()
+
+
+def test_a_per_run_key_signs_the_whole_loop_through_the_relay(tmp_path, monkeypatch):
+    """``signing=True`` in realtime with a non-ideal link: flight model, relay and companion share a fresh key
+    (in their environment only); everything arrives signed and nothing is refused; the key is in no file."""
+    import sitl.launcher
+    from sitl import run_scenario
+
+    key = generate_key()
+    monkeypatch.setattr(sitl.launcher, "generate_key", lambda: key)  # to look for it in the outputs
+    r = run_scenario(QUICK, controller="aismc:robust", transport="mavlink", clock="realtime", out_dir=tmp_path,
+                     overrides={"duration_s": 1.0, "link.both.latency_s": 0.005}, signing=True)
+    s = r.summary
+    assert s["signing"] is True and s["status"] == "completed"
+    vehicle, companion, relay = s["link"]["vehicle"], s["link"]["companion"], s["link"]["relay"]
+    assert vehicle["signing"]["accepted"] >= 100 and vehicle["signing"]["refused_total"] == 0
+    assert companion["signing"]["accepted"] >= 100 and companion["signing"]["refused_total"] == 0
+    for side in ("a", "b"):
+        assert relay["sides"][side]["signing"]["enabled"] and relay["sides"][side]["signing"]["refused_total"] == 0
+    # Every frame the companion sent (its tlog) is signed; the key itself is written nowhere.
+    frames = _tlog_frames(tmp_path / "companion.tlog", 139)
+    assert frames and all(f[2] & 1 for f in frames)
+    for path in tmp_path.rglob("*"):  # logs, summaries, stderr, processes.json (the command lines)
+        if path.is_file():
+            data = path.read_bytes()
+            assert key not in data and key.hex().encode() not in data, path.name
+
+
+def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
+    """The relay with the key: an unsigned rogue's frames at its vehicle side are refused (counted) and never
+    forwarded; the signed vehicle's frames reach the companion side with their signatures intact."""
+    from mavlink_bridge.relay import RelayOptions, run_relay
+    from mavlink_bridge.link import LinkSpec
+
+    key = generate_key()
+    pa, pb = free_udp_port(), free_udp_port()
+    opts = RelayOptions(a_url=f"udpin:127.0.0.1:{pa}", b_url=f"udpin:127.0.0.1:{pb}", duration_s=1.5,
+                        out_dir=tmp_path, signing_key=key)
+    result: dict = {}
+    t = threading.Thread(target=lambda: result.setdefault("r", run_relay(LinkSpec(), opts)), daemon=True)
+    t.start()
+    time.sleep(0.3)
+    vehicle = Endpoint(f"udpout:127.0.0.1:{pa}", 1, 1, signing_key=key).start()
+    companion = Endpoint(f"udpout:127.0.0.1:{pb}", 1, 191, signing_key=key).start()
+    rogue = Endpoint(f"udpout:127.0.0.1:{pa}", 1, 1).start()  # spoofs the vehicle, no key
+    try:
+        companion.send(companion.mav.heartbeat_encode(18, 8, 0, 0, 4))  # the relay learns side b's peer
+        time.sleep(0.1)
+        for k in range(20):
+            vehicle.send(vehicle.mav.attitude_encode(10 * k, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
+            rogue.send(rogue.mav.attitude_encode(10 * k + 5, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0))
+        time.sleep(0.2)
+        got = [m for m in companion.poll() if m.get_type() == "ATTITUDE"]
+    finally:
+        for ep in (vehicle, companion, rogue):
+            ep.stop()
+    t.join(5)
+    assert [m.time_boot_ms for m in got] == [10 * k for k in range(20)]
+    assert all(m.get_signed() for m in got) and companion.guard.summary()["refused_total"] == 0
+    side_a = result["r"].summary["sides"]["a"]["signing"]
+    assert side_a["refused"]["unsigned"] == 20
