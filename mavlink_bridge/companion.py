@@ -67,7 +67,7 @@ from controller.stack import ControlStack
 from .endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
 from .events import emit
-from .signing import KEY_ENV, SigningError, load_key
+from .signing import add_key_argument, load_key
 from .signals import StopSignals, die_with_parent
 
 if TYPE_CHECKING:
@@ -503,8 +503,7 @@ class _Companion:
             "sources": {f"{k[0]}/{k[1]}": t.as_dict() for k, t in sorted(self.trackers.items())},
             "other_heartbeats": sorted(f"{k[0]}/{k[1]}" for k in self.other_heartbeats),
             "endpoint": dict(endpoint.stats) if endpoint is not None else {},
-            "signing": (endpoint.guard.summary() if endpoint is not None and endpoint.guard is not None
-                        else {"enabled": False}),
+            "signing": endpoint.signing_summary() if endpoint is not None else {"enabled": False},
             "timing": {
                 "first_sample_s": None if self.first_ms is None else self.first_ms / 1000.0,
                 "last_sample_s": None if self.first_ms is None else self.newest_ms / 1000.0,
@@ -817,9 +816,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
     p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")
     p.add_argument("--cpu", type=int, help="pin the process to this CPU (Linux)")
-    p.add_argument("--signing-key-file", metavar="FILE",
-                   help=f"MAVLink 2 signing: sign what we send, refuse unsigned, wrongly signed and replayed "
-                        f"frames; the file holds 64 hex digits or a passphrase (or set ${KEY_ENV})")
+    add_key_argument(p, "sign what we send, refuse unsigned, wrongly signed and replayed frames")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -871,7 +868,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
             signing_key=load_key(args.signing_key_file),
         )
         warn_if_exposed(_PROG, options.url, options.signing_key is not None)
-    except (ScenarioError, SigningError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:
+    except (ScenarioError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:  # SigningError too
         return fail(EXIT_BAD_INPUT, str(exc))
 
     def ready(event: dict[str, Any]) -> None:

@@ -407,6 +407,10 @@ class Endpoint:
     def __exit__(self, *exc: object) -> None:
         self.stop()
 
+    def signing_summary(self) -> dict[str, Any]:
+        """What the summaries report under ``signing``: the Guard's counts, or ``{"enabled": False}``."""
+        return self.guard.summary() if self.guard is not None else {"enabled": False}
+
     @property
     def mav(self) -> Any:
         """The pymavlink ``MAVLink`` object: ``endpoint.mav.attitude_encode(...)`` builds messages."""

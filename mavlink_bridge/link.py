@@ -969,7 +969,8 @@ class LinkDirection:
         return submit[mask], deliver[mask]
 
     def _folded_observed(self, msg_type: str | None) -> tuple[int, int, int, list[float]]:
-        """:meth:`_Folded.observed` of the folded record and the live one together (a folded direction)."""
+        """:meth:`_Folded.observed` of the folded record (if any) and the live one together: what
+        ``loss_runs`` and ``sorted(delays_s)`` give, folded or not."""
         key = -1 if msg_type is None else self._type_index.get(msg_type)
         if key is None:
             return _Folded().observed()
@@ -1003,9 +1004,7 @@ class LinkDirection:
 
     def sorted_delays_s(self, msg_type: str | None = None) -> list[float]:
         """The delays of :meth:`delays_s`, sorted; also after :meth:`fold_record` (from the folded counts)."""
-        if self._folded is not None:
-            return self._folded_observed(msg_type)[3]
-        return sorted(self.delays_s(msg_type))
+        return self._folded_observed(msg_type)[3]
 
     def loss_runs(self, msg_type: str | None = None) -> list[int]:
         """Lengths of the runs of consecutive lost messages (any loss kind), in submission order."""
@@ -1079,12 +1078,7 @@ def direction_summary(direction: LinkDirection, spec: DirectionSpec, msg_type: s
     offered = row["offered"]
     observed["loss_rate"] = row["lost"] / offered if offered else None
     if direction._record:
-        if direction._folded is None:
-            runs = direction.loss_runs(msg_type)
-            delays = sorted(direction.delays_s(msg_type))
-            longest, lost_in_runs, n_runs = max(runs, default=0), sum(runs), len(runs)
-        else:
-            longest, lost_in_runs, n_runs, delays = direction._folded_observed(msg_type)
+        longest, lost_in_runs, n_runs, delays = direction._folded_observed(msg_type)  # folded or not
         observed["longest_burst"] = longest
         observed["mean_burst"] = lost_in_runs / n_runs if n_runs else None
         observed["delay_s"] = (

@@ -66,7 +66,7 @@ from .endpoint import Endpoint, EndpointError, warn_if_exposed
 from .events import emit
 from .link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary
 from .signals import StopSignals, die_with_parent
-from .signing import KEY_ENV, SigningError, enable, load_key
+from .signing import add_key_argument, enable, load_key
 
 __all__ = [
     "RelayOptions",
@@ -527,7 +527,7 @@ class _Relay:
             garbage = {k.split(":", 1)[1]: v for k, v in stats.items() if k.startswith("bad_data:")}
             sides[name] = {"url": getattr(o, f"{name}_url"), "garbage": stats.get("bad_data", 0),
                            "garbage_by_reason": garbage, "endpoint": stats,
-                           "signing": ep.guard.summary() if ep is not None and ep.guard is not None else {"enabled": False}}
+                           "signing": ep.signing_summary() if ep is not None else {"enabled": False}}
         return {
             "exit": exit_.name.lower(),
             "exit_code": exit_.exit_code,
@@ -629,9 +629,8 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="pymavlink MAVLink 2 dialect the frames are checked against (common, ardupilotmega, all, ...): "
                         "a frame of a message outside it is counted as garbage (unknown_id) and not forwarded")
     p.add_argument("--verbose", action="store_true", help="per-direction statistics on stderr once a second")
-    p.add_argument("--signing-key-file", metavar="FILE",
-                   help=f"MAVLink 2 signing: forward only frames signed with this key (they keep their signatures, "
-                        f"end to end), sign our own HEARTBEAT; 64 hex digits or a passphrase (or set ${KEY_ENV})")
+    add_key_argument(p, "forward only frames signed with this key (they keep their signatures, end to end), "
+                        "sign our own HEARTBEAT")
 
 
 def add_parser(subparsers: Any) -> None:
@@ -663,7 +662,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
         )
         for url in (options.a_url, options.b_url):
             warn_if_exposed(_PROG, url, options.signing_key is not None)
-    except (RelayError, SigningError, ValueError, TypeError) as exc:
+    except (RelayError, ValueError, TypeError) as exc:  # SigningError too
         return fail(str(exc))
 
     def ready(event: dict[str, Any]) -> None:

@@ -16,10 +16,22 @@ import sys
 import threading
 from typing import Any
 
-__all__ = ["StopSignals", "die_with_parent", "PARENT_PID_ENV"]
+__all__ = ["StopSignals", "die_with_parent", "prctl", "PARENT_PID_ENV"]
 
 PARENT_PID_ENV = "AISMC_SITL_PARENT_PID"  # set by the launcher for its children
-_PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PR_SET_PDEATHSIG = 1  # linux/prctl.h
+PR_SET_NAME = 15
+
+
+def prctl(option: int, arg: Any) -> bool:
+    """Linux ``prctl(option, arg)``; False where there is none or it fails."""
+    if not sys.platform.startswith("linux"):
+        return False
+    try:
+        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
+        return libc.prctl(option, arg, 0, 0, 0) == 0
+    except (OSError, AttributeError):
+        return False
 
 
 def die_with_parent() -> bool:
@@ -29,13 +41,7 @@ def die_with_parent() -> bool:
     Linux only (``prctl(PR_SET_PDEATHSIG)``); elsewhere False. If the launcher is already gone when this
     runs, SIGTERM is sent at once."""
     want = os.environ.get(PARENT_PID_ENV)
-    if not want or not sys.platform.startswith("linux"):
-        return False
-    try:
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6", use_errno=True)
-        if libc.prctl(_PR_SET_PDEATHSIG, int(signal.SIGTERM), 0, 0, 0) != 0:
-            return False
-    except (OSError, AttributeError):
+    if not want or not prctl(PR_SET_PDEATHSIG, int(signal.SIGTERM)):
         return False
     if str(os.getppid()) != want:  # the launcher died before the prctl: nobody will send it
         os.kill(os.getpid(), signal.SIGTERM)

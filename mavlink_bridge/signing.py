@@ -37,7 +37,7 @@ from collections import Counter, deque
 from pathlib import Path
 from typing import Any
 
-__all__ = ["KEY_ENV", "SigningError", "load_key", "generate_key", "key_hex", "enable", "Guard", "now_10us",
+__all__ = ["KEY_ENV", "SigningError", "load_key", "add_key_argument", "generate_key", "key_hex", "enable", "Guard", "now_10us",
            "REFUSAL_REASONS"]
 
 KEY_ENV = "AISMC_SITL_SIGNING_KEY"
@@ -86,6 +86,13 @@ def load_key(path: str | os.PathLike[str] | None = None, env: Any = None) -> byt
     if value is None:
         return None
     return _key_from_text(value, f"${KEY_ENV}")
+
+
+def add_key_argument(parser: Any, does: str) -> None:
+    """``--signing-key-file FILE`` on an argparse ``parser``; ``does``: what signing does in that process."""
+    parser.add_argument("--signing-key-file", metavar="FILE",
+                        help=f"MAVLink 2 signing: {does}; the file holds 64 hex digits or a passphrase "
+                             f"(or set ${KEY_ENV})")
 
 
 def generate_key() -> bytes:

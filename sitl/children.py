@@ -28,11 +28,12 @@ import signal
 import subprocess
 import sys
 import threading
+import time
 import traceback
 from pathlib import Path
 from typing import Any, Mapping
 
-from mavlink_bridge.signals import PARENT_PID_ENV
+from mavlink_bridge.signals import PARENT_PID_ENV, PR_SET_NAME, prctl
 
 __all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "preload", "STDERR_TAIL_LINES"]
 
@@ -106,12 +107,12 @@ class ForkedProcess:
 
     def wait(self, timeout: float | None = None) -> int:
         """The exit code; :class:`subprocess.TimeoutExpired` if the child is still running after ``timeout``."""
+        if self.returncode is not None:
+            return self.returncode
         if timeout is None:
             _, status = os.waitpid(self.pid, 0)
             self.returncode = os.waitstatus_to_exitcode(status)
             return self.returncode
-        import time
-
         deadline = time.monotonic() + timeout
         while self.poll() is None:
             if time.monotonic() >= deadline:
@@ -144,11 +145,11 @@ def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[st
         sys.stdin = open(0, "r", closefd=False)
         sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), line_buffering=True)
         sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), line_buffering=True, write_through=True)
-        for signum in (signal.SIGINT, signal.SIGTERM):
-            signal.signal(signum, signal.SIG_DFL if signum == signal.SIGTERM else signal.default_int_handler)
+        signal.signal(signal.SIGINT, signal.default_int_handler)
+        signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.set_wakeup_fd(-1)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a stop held since the fork is acted on now
-        _set_process_name(f"aismc-{argv[0]}")
+        prctl(PR_SET_NAME, f"aismc-{argv[0]}".encode()[:15])  # what ps, top and pgrep show
         os.environ.clear()
         os.environ.update(env)
         result = _subcommand_main(argv[0])(argv[1:])
@@ -166,18 +167,6 @@ def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[st
             sys.stderr.flush()
         finally:
             os._exit(code)
-
-
-def _set_process_name(name: str) -> None:
-    """The name ``ps``, ``top`` and ``pgrep`` show (Linux ``PR_SET_NAME``, 15 bytes); nothing elsewhere."""
-    try:
-        import ctypes
-        import ctypes.util
-
-        libc = ctypes.CDLL(ctypes.util.find_library("c") or "libc.so.6")
-        libc.prctl(15, name.encode()[:15], 0, 0, 0)  # PR_SET_NAME
-    except (OSError, AttributeError):
-        pass
 
 
 def _subcommand_main(name: str) -> Any:

@@ -38,7 +38,6 @@ processes (``spawn``, :mod:`sitl.children`); the runs are the same bit for bit, 
 
 from __future__ import annotations
 
-import contextlib
 import dataclasses
 import json
 import math
@@ -98,23 +97,20 @@ class RunStopped(KeyboardInterrupt):
         self.signum = signum
 
 
-class _StopSignals:
-    """SIGINT and SIGTERM during :func:`run_mavlink`: a stop of the run, not a death mid-way.
+class _StopRequest:
+    """SIGINT and SIGTERM during :func:`run_mavlink`: a request to stop the run, not a death mid-way.
 
-    Installed only over the defaults (SIGINT's ``KeyboardInterrupt``; SIGTERM's immediate death, which
-    would leave the logs unmerged) and only in the main thread. The first signal raises
-    :class:`RunStopped` where the launcher is, except inside :meth:`deferred` (starting a child: the
-    fork or exec must not be cut between the new process and its record) and after :meth:`finishing`
-    (stopping the children and merging the logs); there it is noted and raised at the end of the section,
-    or by the caller. Later signals are only noted: the shutdown they ask for is already under way."""
+    The first signal is noted in ``signum``; the launcher's wait loops look at it at least every 0.1 s and
+    then stop every child and merge the logs (so nothing is cut half-way: a child being started, the
+    merge). Installed only over the defaults (SIGINT's ``KeyboardInterrupt``; SIGTERM's immediate death,
+    which would leave the logs unmerged) and only in the main thread: a caller with handlers of its own,
+    such as a sweep worker, keeps them."""
 
     def __init__(self) -> None:
         self.signum: int | None = None
-        self._depth = 0
-        self._finishing = False
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "_StopSignals":
+    def __enter__(self) -> "_StopRequest":
         if threading.current_thread() is threading.main_thread():
             for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
                 if signal.getsignal(signum) is default:
@@ -127,24 +123,8 @@ class _StopSignals:
         self._previous.clear()
 
     def _handle(self, signum: int, _frame: Any) -> None:
-        if self.signum is not None:
-            return
-        self.signum = signum
-        if not self._depth and not self._finishing:
-            raise RunStopped(signum)
-
-    @contextlib.contextmanager
-    def deferred(self):
-        self._depth += 1
-        try:
-            yield
-        finally:
-            self._depth -= 1
-        if not self._depth and not self._finishing and self.signum is not None:
-            raise RunStopped(self.signum)
-
-    def finishing(self) -> None:
-        self._finishing = True
+        if self.signum is None:
+            self.signum = signum
 
 
 def _stop_message(signum: int) -> str:
@@ -250,39 +230,34 @@ def run_mavlink(
     children: list[Child] = []
     wall0 = time.perf_counter()
     failure: str | None = None
-    stopped_by: int | None = None
-    stops = _StopSignals()
+    stops = _StopRequest()
     with stops:
         try:
             relay: Child | None = None
             if relay_argv is not None:
                 # First, and ready before the others start: a heartbeat sent to a relay not yet listening is lost.
-                with stops.deferred():
-                    relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
-                    children.append(relay)
-                    _write_processes(out, children)
-                failure = _wait_ready([relay], opts.ready_timeout_s)
-            if failure is None:
-                with stops.deferred():
-                    sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
-                    children.append(sim)
-                    comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
-                    children.append(comp)
-                    _write_processes(out, children)
-                failure = _wait_ready([sim, comp], opts.ready_timeout_s)
-            if failure is None and on_started is not None:
+                relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
+                children.append(relay)
+                _write_processes(out, children)
+                failure = _wait_ready([relay], opts.ready_timeout_s, stops)
+            if failure is None and stops.signum is None:
+                sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
+                children.append(sim)
+                comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
+                children.append(comp)
+                _write_processes(out, children)
+                failure = _wait_ready([sim, comp], opts.ready_timeout_s, stops)
+            if failure is None and stops.signum is None and on_started is not None:
                 on_started({c.name: c.pid for c in children})
-            if failure is None:
-                failure = _supervise(sim, comp, spec, clock, opts, progress, relay)
-        except KeyboardInterrupt as exc:  # RunStopped (our handlers), or a KeyboardInterrupt of the caller's
-            stopped_by = getattr(exc, "signum", signal.SIGINT)
-            failure = _stop_message(stopped_by)
+            if failure is None and stops.signum is None:
+                failure = _supervise(sim, comp, spec, clock, opts, progress, relay, stops)
+        except KeyboardInterrupt as exc:  # a caller's (our handlers note signals instead of raising)
+            stops.signum = stops.signum or getattr(exc, "signum", signal.SIGINT)
         finally:
-            stops.finishing()  # from here a signal is only noted: the children are stopped, the logs merged
             for child in reversed(children):
                 child.stop()
-        if stopped_by is None and stops.signum is not None:  # arrived while the children were being stopped
-            stopped_by = stops.signum
+        stopped_by = stops.signum  # also one that came while the children were being stopped
+        if stopped_by is not None:
             failure = _stop_message(stopped_by) + (f" (after: {failure})" if failure else "")
         wall = time.perf_counter() - wall0
         codes = {c.name: c.proc.returncode for c in children}
@@ -316,13 +291,14 @@ def _write_processes(out: Path, children: list[Child]) -> None:
     (out / "processes.json").write_text(json.dumps(info, indent=1) + "\n")
 
 
-def _wait_ready(children: list[Child], timeout_s: float) -> str | None:
-    """Wait for a ``ready`` event from every child; a failure message if one dies or time runs out.
+def _wait_ready(children: list[Child], timeout_s: float, stops: _StopRequest) -> str | None:
+    """Wait for a ``ready`` event from every child; a failure message if one dies or time runs out (None
+    also when a stop is requested).
 
     One ``select`` over every pending child's stdout: a ready report is seen as soon as it is printed."""
     pending = {c.name: c for c in children}
     deadline = time.monotonic() + timeout_s + 5.0
-    while pending:
+    while pending and stops.signum is None:
         by_fd = {c.proc.stdout.fileno(): c for c in pending.values()}
         readable, _, _ = select.select(list(by_fd), [], [], 0.05)
         for fd in readable:
@@ -354,8 +330,9 @@ def _link_section(link: LinkSpec) -> dict[str, Any]:
 
 
 def _supervise(sim: Child, comp: Child, spec: ScenarioSpec, clock: str, opts: LauncherOptions,
-               progress: Callable[[float], None] | None, relay: Child | None = None) -> str | None:
-    """Until the flight model ends: relay progress, notice a dead child. Returns a failure message or None."""
+               progress: Callable[[float], None] | None, relay: Child | None, stops: _StopRequest) -> str | None:
+    """Until the flight model ends or a stop is requested: relay progress, notice a dead child. Returns a
+    failure message or None."""
     if opts.run_timeout_s is not None:
         limit = opts.run_timeout_s
     elif clock == "realtime":
@@ -370,6 +347,8 @@ def _supervise(sim: Child, comp: Child, spec: ScenarioSpec, clock: str, opts: La
                 progress(min(1.0, float(event.get("t_s", 0.0)) / spec.duration_s))
         if sim.poll() is not None:
             break
+        if stops.signum is not None:
+            return companion_failure
         if companion_failure is None and comp.poll() not in (None, 0):
             # The flight model carries on under its stale-command policy; the run is still a failure.
             # (Exit 0 is the companion's normal end on the final POWEROFF heartbeat.)

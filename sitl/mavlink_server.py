@@ -160,7 +160,7 @@ from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
 from mavlink_bridge.relay import link_to_dict
 from mavlink_bridge.signals import die_with_parent
-from mavlink_bridge.signing import KEY_ENV, SigningError, load_key
+from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
     DEFAULT_ROTOR_GROUP,
@@ -677,7 +677,7 @@ class _Server:
         If it is addressed to us (target, group) and its ``time_usec`` names the sample being waited for,
         the lockstep wait ends (what the link then does to it is the link's business; its controls are
         checked on delivery). It is offered to the up direction at the step's sim time and
-        validated and applied only when the link delivers it (:meth:`_deliver_commands`)."""
+        validated and applied only when the link delivers it (in the step loop)."""
         usec = m.time_usec
         comp = m.target_component
         h = m._header
@@ -694,17 +694,6 @@ class _Server:
         self.rx_new = True
         self.rx_usec = usec  # which sample it answers matters only to a free-running loop, which looks it up
         self.up.submit(self.step_k * self.period_s, m, _UP_TYPE, len(m.get_msgbuf()))  # type: ignore[union-attr]
-
-    def _deliver_commands(self, t_s: float, answer_usec: int) -> None:
-        """Emulated link: validate and apply, in delivery order, every command the up direction has due.
-
-        ``answer_usec`` is the answer key of this step's own sample (``time_boot_ms * 1000``). A command
-        bearing it (possible only when the link delayed neither the sample nor the answer) is passed as
-        ``current``, so its sample is this step's without the search of :meth:`_sample_of` (the ideal
-        path's shortcut in :meth:`_handle`); the other effect of ``current``, setting ``matched``, is moot
-        once the step's wait is over."""
-        for m in self.up.pop_due(t_s):  # type: ignore[union-attr]
-            self._accept_command(m, m.time_usec == answer_usec)
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
@@ -1007,7 +996,10 @@ class _Server:
                             self._heartbeat(_MAV_STATE_ACTIVE)
             else:
                 handle(poll())
-            if link:  # _deliver_commands, inline (current: the command answers this step's sample)
+            if link:
+                # Validate and apply, in delivery order, every command the up direction has due. One that
+                # answers this step's own sample (only when the link delayed neither) is ``current``: its
+                # sample is this step's without _sample_of's search; setting ``matched`` is moot by now.
                 for m in up_pop(t):
                     accept(m, m.time_usec == ms * 1000)
             # -- choose the rotor speeds (stale policy)
@@ -1149,7 +1141,7 @@ class _Server:
             },
             "commanders": [{"system": a, "component": b} for a, b in sorted(self.commanders)],
             "commanders_from": "allow-list" if self.o.allow is not None else "first peer heartbeat",
-            "signing": self.endpoint.guard.summary() if self.endpoint.guard is not None else {"enabled": False},
+            "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,
             "cpu_time_s": time.process_time() - self.cpu_start,
@@ -1350,9 +1342,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
                    help="accept rotor commands only from this MAVLink system:component (repeatable); "
                         "default: only from the first peer whose HEARTBEAT is heard")
-    p.add_argument("--signing-key-file", metavar="FILE",
-                   help=f"MAVLink 2 signing: sign everything sent, refuse unsigned, wrongly signed and replayed "
-                        f"frames; the file holds 64 hex digits or a passphrase (or set ${KEY_ENV})")
+    add_key_argument(p, "sign everything sent, refuse unsigned, wrongly signed and replayed frames")
     p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
 
 
@@ -1421,7 +1411,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
         )
     except NoPeerError as exc:
         return _error(str(exc), EXIT_NO_PEER)
-    except (ScenarioError, EndpointError, SigningError, ValueError, TypeError, FileNotFoundError, OSError) as exc:
+    except (ScenarioError, EndpointError, ValueError, TypeError, FileNotFoundError, OSError) as exc:  # SigningError too
         return _error(str(exc), EXIT_BAD_INPUT)
     end = {"event": "end", "status": result.summary["status"], "message": result.message,
            "steps": result.summary["steps"], "exit_code": result.exit_code}

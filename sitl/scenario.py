@@ -30,7 +30,6 @@ import copy
 import dataclasses
 import difflib
 import functools
-import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -69,7 +68,7 @@ from .spec import (
     StuckRotor,
     UncertaintySpec,
 )
-from .vehicle import VehicleParams, vehicle_from_mapping
+from .vehicle import VehicleParams, finite_number as _finite, vehicle_from_mapping
 
 __all__ = [
     "load_scenario",
@@ -250,14 +249,6 @@ def _got(value: Any) -> str:
     if value is None:
         return "null"
     return repr(value)
-
-
-def _finite(value: int | float) -> bool:
-    """``math.isfinite``, False for an int too large for a float (isfinite raises OverflowError there)."""
-    try:
-        return math.isfinite(value)
-    except OverflowError:
-        return False
 
 
 def _fmt(x: float) -> str:

@@ -8,7 +8,7 @@ from typing import Any, Mapping
 
 from .errors import ScenarioError
 
-__all__ = ["VehicleParams", "vehicle_from_mapping"]
+__all__ = ["VehicleParams", "vehicle_from_mapping", "finite_number"]
 
 
 @dataclass(frozen=True)
@@ -103,7 +103,7 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
         if value is None and nullable:
             kwargs[field] = None
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+        if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite_number(value):
             raise ScenarioError(source, f"{path}.value", f"expected a finite number, got {value!r}")
         if value < 0 or (value == 0 and key not in ("rotor_speed_min",)):
             raise ScenarioError(source, f"{path}.value", f"expected a positive number, got {value!r}")
@@ -118,8 +118,9 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
     return vehicle
 
 
-def _finite(value: int | float) -> bool:
-    """A finite number that a float can hold (an int of 400 digits cannot: no OverflowError here)."""
+def finite_number(value: int | float) -> bool:
+    """``math.isfinite`` that says False for an int too large for a float (an int of 400 digits: isfinite
+    raises OverflowError there). Shared with the scenario loader."""
     try:
         return math.isfinite(float(value))
     except OverflowError:

@@ -558,6 +558,11 @@ def test_fold_record_keeps_the_summary_exact(spec_index: int, seed: int, n: int,
     for msg_type in ("ATTITUDE", "ATTITUDE_QUATERNION", "HEARTBEAT", "SYSTEM_TIME", None):
         a, b = direction_summary(kept, spec, msg_type), direction_summary(folded, spec, msg_type)
         assert json.dumps(a) == json.dumps(b), msg_type  # bit for bit (floats by repr)
+        # ... and both are what the per-message record says, computed the plain way.
+        runs = kept.loss_runs(msg_type)
+        assert folded.sorted_delays_s(msg_type) == sorted(kept.delays_s(msg_type))
+        assert b["observed"]["longest_burst"] == max(runs, default=0)
+        assert b["observed"]["mean_burst"] == (sum(runs) / len(runs) if runs else None)
     if at & set(range(n + 1)):
         with pytest.raises(RuntimeError, match="folded"):
             folded.fates()

@@ -420,3 +420,11 @@ def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
     assert all(m.get_signed() for m in got) and companion.guard.summary()["refused_total"] == 0
     side_a = result["r"].summary["sides"]["a"]["signing"]
     assert side_a["refused"]["unsigned"] == 20
+
+
+def test_sim_cli_refuses_a_bad_allow_entry_plainly():
+    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect",
+                           f"udpin:127.0.0.1:{free_udp_port()}", "--allow", "1:300"],
+                          capture_output=True, text=True, timeout=60, cwd=ROOT)
+    assert proc.returncode == 2
+    assert "'1:300': expected SYSTEM:COMPONENT, two integers 0..255" in proc.stderr

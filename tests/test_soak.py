@@ -138,7 +138,9 @@ def test_soak_memory_and_descriptors_stay_flat(tmp_path, capsys, duration_s, war
     checks = []
     for name in CHILDREN:
         (t_a, rss_a, fd_a), (t_b, rss_b, fd_b), fraction = sampler.start_and_end(name, warmup_s)
-        assert fraction >= 0.8, f"{name}: the last in-loop sample is at {fraction:.0%} of the run"
+        # Progress is reported once a wall second: the end sample is at most two reports before the loop ended.
+        least = 1.0 - 2.0 / vsum["loop_wall_s"]
+        assert fraction >= least, f"{name}: the last in-loop sample is at {fraction:.0%} of the run (< {least:.0%})"
         peak = max(s[1] for s in sampler.samples[name])
         lines.append(f"  {name}: RSS {rss_a / MIB:.1f} -> {rss_b / MIB:.1f} MiB ({(rss_b - rss_a) / MIB:+.1f}; "
                      f"peak {peak / MIB:.1f}), fds {fd_a} -> {fd_b}, samples at {t_a - sampler.t0:.1f} s and "
@@ -177,7 +179,11 @@ def test_companion_keeps_up_with_1khz_attitude_in_realtime(tmp_path, capsys):
     # even newer sample beside them in one read, after the vehicle or the companion lost the CPU.
     assert link["attitude_received"] == steps and link["lost_by_seq"] == 0
     assert answered >= 0.97 * steps, f"answered {answered} of {steps}"
-    assert vsum["commands"]["accepted"] == answered
+    # Every command that reached the vehicle was taken; the answers to its last sample or two may arrive
+    # after its final step (realtime: it does not wait for them).
+    commands = vsum["commands"]
+    assert commands["refused_total"] == 0 and commands["accepted"] == commands["received"], commands
+    assert 0 <= answered - commands["accepted"] <= 2, (answered, commands)
     assert csum["timing"]["compute_mean_s"] < 0.2 / rate  # the controller itself is far from the limit
     # The command in effect answers the previous sample (1 ms) nearly always.
     assert np.median(age) == 1.0 / rate
