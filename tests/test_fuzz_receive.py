@@ -49,10 +49,12 @@ os.environ.setdefault("MAVLINK20", "1")
 from pymavlink.dialects.v20 import common as ml  # noqa: E402
 
 from mavlink_bridge.endpoint import Endpoint  # noqa: E402
+from sitl.runner import resolve_spec  # noqa: E402
+
+from companion_peers import TIMEOUT_S, Oracle, Vehicle, sample  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
-TIMEOUT_S = 10.0
 
 MIN_TRIED = {"endpoint_datagrams": 1500, "endpoint_interleaved": 300, "sim_flood": 3000, "companion_flood": 1000}
 
@@ -890,29 +892,8 @@ def test_flooded_flight_model_refuses_everything_and_flies_the_same_trajectory(t
 # c. The companion process against a fake vehicle
 
 
-class FakeVehicle:
-    """A bare pymavlink ``udpin`` vehicle (system 1, component 1), as in tests/test_companion.py."""
-
-    def __init__(self, port: int):
-        from pymavlink import mavutil
-
-        self.conn = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=1, source_component=1,
-                                               dialect="common")
-        self.mav = self.conn.mav
-        self.commands: list = []
-
-    def close(self) -> None:
-        self.conn.close()
-
-    def recv(self, mtype: str, timeout: float = TIMEOUT_S):
-        msg = self.conn.recv_match(type=mtype, blocking=True, timeout=timeout)
-        assert msg is not None, f"no {mtype} within {timeout} s"
-        if mtype == "SET_ACTUATOR_CONTROL_TARGET":
-            self.commands.append(msg)
-        return msg
-
-    def heartbeat(self, status: int = ml.MAV_STATE_ACTIVE) -> None:
-        self.mav.heartbeat_send(ml.MAV_TYPE_QUADROTOR, ml.MAV_AUTOPILOT_GENERIC, 0, 0, status)
+class FakeVehicle(Vehicle):
+    """The bare pymavlink ``udpin`` vehicle of tests/test_companion.py, with the handshake done here."""
 
     def handshake(self, proc: subprocess.Popen) -> tuple[str, int]:
         """Wait for the companion's HEARTBEAT, answer, read its ready line; the companion's address."""
@@ -929,28 +910,6 @@ def start_companion(port: int, out: Path) -> subprocess.Popen:
     return subprocess.Popen(
         [sys.executable, "-m", "sitl.cli", "companion", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
          "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
-
-
-class ControlOracle:
-    """The companion's controller stepped in process (what tests/test_companion.py's Oracle does)."""
-
-    def __init__(self):
-        from controller.types import Attitude
-        from mavlink_bridge.wire import rpm_to_controls
-        from sitl.runner import build_control_stack, resolve_spec
-
-        spec = resolve_spec(QUICK, None, None, None)
-        self.stack = build_control_stack(spec)
-        self.lo, self.hi = spec.vehicle.rotor_min_rpm, spec.vehicle.rotor_max_rpm
-        self.attitude, self.to_controls = Attitude, rpm_to_controls
-
-    def step(self, ms: int, att: tuple[float, ...]) -> list[float]:
-        out = self.stack.step(ms / 1000.0, self.attitude(*(_f32(v) for v in att)))
-        return [_f32(c) for c in self.to_controls(out.rotor_rpm, self.lo, self.hi)]
-
-
-def sample(k: int) -> tuple[float, ...]:
-    return (0.05 * math.sin(0.1 * k), -0.04 * math.cos(0.07 * k), 0.3 + 0.01 * k, 0.2 * math.sin(0.3 * k), -0.1, 0.05)
 
 
 # Who sends to the companion besides its vehicle (1/1): other systems and components, a GCS, broadcast
@@ -1039,7 +998,7 @@ def test_companion_ignores_strangers_and_garbage_and_answers_its_vehicle_exactly
     rng = random.Random(11)
     seqs: Counter = Counter()
     expect = CompanionExpect()
-    oracle = ControlOracle()
+    oracle = Oracle(resolve_spec(QUICK, None, None, None))
     try:
         addr = vehicle.handshake(proc)
         inode = udp_socket_row(addr[1], any_address=True)
