@@ -301,7 +301,8 @@ def test_frozen_companion_stale_then_recovers(tmp_path):
     """(b) SIGSTOP the companion for 2 s, then SIGCONT: stale within its timeout, fresh again at once after
     SIGCONT (the backlog read in one go, only its newest sample answered), tracking error back under the bound;
     nothing died, so the run succeeds. (2 s of samples fit the companion's socket buffer at Linux's defaults;
-    a longer freeze does not, and then an old command can be applied as fresh: see the xfail test below.)"""
+    a longer freeze does not, and then the companion answers an old sample: refused as too old, see
+    test_an_old_command_is_never_applied_as_fresh.)"""
     out = tmp_path / "run"
     proc = _launch(out, 5.0)
     _wait_first_flush(out, proc)
@@ -323,7 +324,8 @@ def test_frozen_companion_stale_then_recovers(tmp_path):
     cont_sim = cont_wall - _sim_to_wall(out)
     data = read_timeseries(out / "timeseries.csv")
     t, state = data["t"], data["stale_state"]
-    assert np.all(np.isin(state[(t >= onset) & (t < cont_sim)], STALE))  # stale for as long as it was frozen
+    # stale for as long as it was frozen (up to the slack of mapping the wall time of SIGCONT to sim time)
+    assert np.all(np.isin(state[(t >= onset) & (t < cont_sim - WALL_SLACK_S)], STALE))
     k = int(np.flatnonzero((t > onset) & (state == 0))[0])  # the first fresh step after SIGCONT
     fresh_after = float(t[k]) - cont_sim
     assert -WALL_SLACK_S <= fresh_after <= 0.1, fresh_after  # the first sample after SIGCONT is answered at once
