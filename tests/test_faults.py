@@ -21,7 +21,8 @@ What every fault run is held to:
 * SIGINT and SIGTERM to the launcher, before the children are ready, early or late in the run, stop it
   cleanly: exit 128 + signal, every child stopped within its grace, logs closed and valid, ``stopped`` and why.
 
-A known bug of the flight model (an old command applied as fresh) is pinned by a strict xfail test.
+A command answering an old sample (a companion back from a long freeze) is refused as too old, never
+applied as fresh (``--max-command-age``).
 
 Times here are wall seconds unless named sim time; realtime runs take their duration in wall time, so the
 scenarios are short (quick.yaml, 100 Hz, cut to a few seconds). The bounds allow for a machine shared with
