@@ -2,7 +2,18 @@
 
 from __future__ import annotations
 
-__all__ = ["ScenarioError"]
+from typing import Any
+
+__all__ = ["ScenarioError", "clipped", "MAX_PROBLEM_CHARS"]
+
+#: A message's ``problem`` part is cut to this many characters (a value from a file can be megabytes).
+MAX_PROBLEM_CHARS = 400
+
+
+def clipped(value: Any, limit: int = 60) -> str:
+    """``repr(value)`` for a message, cut to ``limit`` characters (the rest counted, never printed)."""
+    text = repr(value)
+    return text if len(text) <= limit else f"{text[:limit - 3]}... ({len(text):,} characters)"
 
 
 class ScenarioError(ValueError):
@@ -15,6 +26,8 @@ class ScenarioError(ValueError):
     def __init__(self, source: str, path: str, problem: str):
         self.source = source
         self.path = path
+        if len(problem) > MAX_PROBLEM_CHARS:  # the last resort: every quoted value should be clipped() already
+            problem = f"{problem[:MAX_PROBLEM_CHARS - 40]}... ({len(problem):,} characters)"
         self.problem = problem
         where = f"{source}: {path}" if path else source
         super().__init__(f"{where}: {problem}")

@@ -53,7 +53,7 @@ from mavlink_bridge.link import (
     Outage,
 )
 
-from .errors import ScenarioError
+from .errors import ScenarioError, clipped
 from .spec import (
     CLOCK_MODES,
     AxisDisturbance,
@@ -160,6 +160,65 @@ class _StrictLoader(_SafeLoader):  # type: ignore[misc, valid-type]
             ) from None
 
 
+    def get_single_node(self) -> yaml.Node | None:
+        """The document's node graph, refused past :data:`YAML_LIMITS` before anything is constructed."""
+        node = super().get_single_node()
+        if node is not None:
+            _check_expansion(node)
+        return node
+
+
+#: What the loader will expand. The committed files have at most 200 nodes; a "billion laughs" document
+#: (nested anchors, 9^9 leaves in a few hundred bytes) would take minutes and gigabytes to walk, copy or
+#: print. At 10,000 nodes, freezing and copying the document stays within a few tens of milliseconds.
+YAML_LIMITS = {"bytes": 1 << 20, "aliases": 500, "nodes": 10_000}
+
+
+class _PastLimits(yaml.constructor.ConstructorError):
+    """Well-formed YAML the loader refuses to expand (:data:`YAML_LIMITS`)."""
+
+
+def _check_expansion(root: yaml.Node) -> None:
+    """Raise a ConstructorError at the first node whose aliases take the document past :data:`YAML_LIMITS`.
+
+    The composed graph shares aliased nodes, so its expanded size is counted once per distinct node
+    (post-order, iterative: no recursion limit); an alias that refers to its own ancestor expands forever.
+    """
+    size: dict[int, int] = {}
+    aliases = 0
+    stack: list[tuple[yaml.Node, bool]] = [(root, False)]
+    open_ids: set[int] = set()
+    while stack:
+        node, done = stack.pop()
+        key = id(node)
+        if done:
+            open_ids.discard(key)
+            kids = node.value if isinstance(node, yaml.SequenceNode) else (
+                [n for pair in node.value for n in pair] if isinstance(node, yaml.MappingNode) else [])
+            total = 1 + sum(size[id(k)] for k in kids)
+            if total > YAML_LIMITS["nodes"]:
+                raise _PastLimits(
+                    None, None, f"the aliases expand this to more than {YAML_LIMITS['nodes']:,} nodes (an alias "
+                    "bomb?); write the values out", node.start_mark)
+            size[key] = total
+            continue
+        if key in size or key in open_ids:
+            aliases += 1
+            if key in open_ids:
+                raise _PastLimits(
+                    None, None, "an alias refers to a node that contains it (endless expansion)", node.start_mark)
+            if aliases > YAML_LIMITS["aliases"]:
+                raise _PastLimits(
+                    None, None, f"more than {YAML_LIMITS['aliases']} aliases; write the values out", node.start_mark)
+            continue
+        open_ids.add(key)
+        stack.append((node, True))
+        if isinstance(node, yaml.SequenceNode):
+            stack.extend((n, False) for n in reversed(node.value))
+        elif isinstance(node, yaml.MappingNode):
+            stack.extend((n, False) for pair in reversed(node.value) for n in reversed(pair))
+
+
 def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[Any, Any]:
     loader.flatten_mapping(node)
     seen: set[Any] = set()
@@ -172,7 +231,7 @@ def _construct_mapping(loader: _StrictLoader, node: yaml.MappingNode) -> dict[An
             continue
         if duplicate:
             raise yaml.constructor.ConstructorError(
-                "while constructing a mapping", node.start_mark, f"found duplicate key {key!r}", key_node.start_mark
+                "while constructing a mapping", node.start_mark, f"found duplicate key {clipped(key)}", key_node.start_mark
             )
     return loader.construct_mapping(node, deep=True)
 
@@ -205,7 +264,11 @@ def load_yaml(path: str | os.PathLike[str], source: str | None = None) -> Any:
     """
     name = os.fspath(path) if source is None else source
     try:
-        text = Path(path).read_text(encoding="utf-8")
+        with open(path, "rb") as file:
+            raw = file.read(YAML_LIMITS["bytes"] + 1)  # never more than the limit into memory
+        if len(raw) > YAML_LIMITS["bytes"]:
+            raise ScenarioError(name, "", f"file too large: more than {YAML_LIMITS['bytes']:,} bytes")
+        text = raw.decode("utf-8")
     except FileNotFoundError:
         raise ScenarioError(name, "", "file not found") from None
     except IsADirectoryError:
@@ -225,7 +288,8 @@ def load_yaml(path: str | os.PathLike[str], source: str | None = None) -> Any:
             where = f" at line {line}, column {column}"
             char = f"#x{exc.character:04x}" if isinstance(exc.character, int) else repr(exc.character)
             problem = f"unacceptable character {char}: {exc.reason}"
-        raise ScenarioError(name, "", f"malformed YAML{where}: {problem}") from None
+        kind = "YAML refused" if isinstance(exc, _PastLimits) else "malformed YAML"
+        raise ScenarioError(name, "", f"{kind}{where}: {problem}") from None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -248,7 +312,7 @@ def _got(value: Any) -> str:
         return f"a list of {len(value)}"
     if value is None:
         return "null"
-    return repr(value)
+    return clipped(value)
 
 
 def _fmt(x: float) -> str:
@@ -260,13 +324,17 @@ def _without_key(message: str, key: str | None) -> str:
     return message[len(key) + 2 :] if key and message.startswith(f"{key}: ") else message
 
 
-def _blame(message: str, keys: Iterable[str]) -> str | None:
-    """The key a ``ValueError`` message names (the earliest, then longest, whole-word match), if any."""
-    best: tuple[int, int, str] | None = None
-    for key in map(str, keys):  # YAML keys need not be strings (``0:``, ``null:``)
-        m = re.search(rf"(?<![\w]){re.escape(key)}(?![\w])", message)
-        if m and (best is None or (m.start(), -len(key)) < (best[0], best[1])):
-            best = (m.start(), -len(key), key)
+def _blame(message: str, keys: Iterable[Any]) -> Any:
+    """The key a ``ValueError`` message names (the earliest, then longest, whole-word match), if any.
+
+    YAML keys need not be strings (``0:``, ``null:``): they are matched as text and returned as they are,
+    so that the path renders them as the file has them (``presets.paper[0]``)."""
+    best: tuple[int, int, Any] | None = None
+    for key in keys:
+        text = str(key)
+        m = re.search(rf"(?<![\w]){re.escape(text)}(?![\w])", message)
+        if m and (best is None or (m.start(), -len(text)) < (best[0], best[1])):
+            best = (m.start(), -len(text), key)
     return None if best is None else best[2]
 
 
@@ -626,10 +694,11 @@ class _VehicleNode(Node):
             except OSError as exc:  # e.g. ENAMETOOLONG (is_file swallows only "not found" errors)
                 raise ScenarioError(ctx.source, path, f"cannot use this vehicle file path: {exc.strerror or exc}") from None
             if not found:
+                what = "is a directory, expected a YAML file" if file.is_dir() else "not found"
                 raise ScenarioError(
                     ctx.source,
                     path,
-                    f"vehicle file {_display(file)} not found (paths are relative to the scenario's folder)",
+                    f"vehicle file {_display(file)} {what} (paths are relative to the scenario's folder)",
                 )
             vehicle = self._load(file, ctx)
         elif isinstance(value, Mapping):
@@ -1108,9 +1177,9 @@ def _controller_spec(
                 _finite(x) for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, int))), key)
             exc = ValueError(f"expected finite numbers, got an integer too large for a float ({exc})")
         if key is not None and key in overrides:
-            raise ScenarioError(source, f"{prefix}gains.{key}", _without_key(str(exc), key)) from None
+            raise ScenarioError(source, _join(f"{prefix}gains", key), _without_key(str(exc), str(key))) from None
         if key is not None:
-            raise ScenarioError(gains_file.source, _join(_join("presets", preset), key), _without_key(str(exc), key)) from None
+            raise ScenarioError(gains_file.source, _join(_join("presets", preset), key), _without_key(str(exc), str(key))) from None
         raise ScenarioError(
             source, f"{prefix}gains", f"{exc} (preset {preset!r} of {gains_file.source} with the overrides)"
         ) from None
@@ -1203,7 +1272,7 @@ def parse_override(text: str) -> tuple[str, Any]:
         value = yaml.load(raw, Loader=_StrictLoader)  # noqa: S506 - a SafeLoader subclass
     except yaml.YAMLError as exc:
         raise ScenarioError(
-            "<override>", key.strip(), f"value {raw!r} is not valid YAML: {getattr(exc, 'problem', exc)}"
+            "<override>", key.strip(), f"value {clipped(raw)} is not valid YAML: {getattr(exc, 'problem', exc)}"
         ) from None
     return key.strip(), value
 
@@ -1260,7 +1329,7 @@ def scenario_from_mapping(
     except ScenarioError as exc:
         for path, value in applied:
             if exc.source == source and (exc.path == path or exc.path.startswith((f"{path}.", f"{path}["))):
-                raise ScenarioError(exc.source, exc.path, f"{exc.problem} (set by override {path}={value!r})") from None
+                raise ScenarioError(exc.source, exc.path, f"{exc.problem} (set by override {path}={clipped(value)})") from None
         raise
 
 

@@ -6,7 +6,7 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
-from .errors import ScenarioError
+from .errors import ScenarioError, clipped
 
 __all__ = ["VehicleParams", "vehicle_from_mapping", "finite_number"]
 
@@ -96,17 +96,17 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
             raise ScenarioError(source, path, f"missing; expected {{value: ..., unit: {unit}}}")
         entry = data[key]
         if not isinstance(entry, Mapping) or set(entry) != {"value", "unit"}:
-            raise ScenarioError(source, path, f"expected {{value: ..., unit: {unit}}}, got {entry!r}")
+            raise ScenarioError(source, path, f"expected {{value: ..., unit: {unit}}}, got {clipped(entry)}")
         if entry["unit"] != unit:
-            raise ScenarioError(source, f"{path}.unit", f"expected {unit!r}, got {entry['unit']!r}")
+            raise ScenarioError(source, f"{path}.unit", f"expected {unit!r}, got {clipped(entry['unit'])}")
         value = entry["value"]
         if value is None and nullable:
             kwargs[field] = None
             continue
         if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite_number(value):
-            raise ScenarioError(source, f"{path}.value", f"expected a finite number, got {value!r}")
+            raise ScenarioError(source, f"{path}.value", f"expected a finite number, got {clipped(value)}")
         if value < 0 or (value == 0 and key not in ("rotor_speed_min",)):
-            raise ScenarioError(source, f"{path}.value", f"expected a positive number, got {value!r}")
+            raise ScenarioError(source, f"{path}.value", f"expected a positive number, got {clipped(value)}")
         kwargs[field] = float(value)
     vehicle = VehicleParams(**kwargs)
     if vehicle.rotor_max_rpm <= vehicle.rotor_min_rpm:

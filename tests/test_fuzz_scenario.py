@@ -31,6 +31,7 @@ import math
 import os
 import re
 import shutil
+import time
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -40,7 +41,7 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sitl.errors import ScenarioError
-from sitl.scenario import SCENARIO_KEYS, _StrictLoader, load_scenario, parse_override
+from sitl.scenario import SCENARIO_KEYS, YAML_LIMITS, _StrictLoader, load_scenario, parse_override
 from sitl.spec import ScenarioSpec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -59,7 +60,11 @@ MIN_TRIED = {
     "scenario_mutations": 700,
     "vehicle_and_gains_mutations": 300,
     "overrides": 250,
+    "alias_bombs": 80,
 }
+
+#: Longest ``problem`` part of a refusal: a quoted value is cut to a readable length (sitl.scenario._shown).
+MAX_PROBLEM_CHARS = 400
 
 
 def fuzz_settings(n: int) -> settings:
@@ -113,7 +118,8 @@ def path_names_a_node(doc: Any, path: str, first: bool = True) -> bool:
 
 
 _FILE_LEVEL = re.compile(
-    r"malformed YAML at line \d+, column \d+: |not UTF-8 text|expected a mapping|file not found|is a directory"
+    r"(malformed|refused) YAML at line \d+, column \d+: |YAML refused at line \d+, column \d+: |not UTF-8 text|"
+    r"expected a mapping|file not found|is a directory|file too large"
 )
 
 
@@ -149,12 +155,13 @@ def check_refusal(exc: ScenarioError, texts: Mapping[str, str]) -> str:
     msg = str(exc)
     where = f"{exc.source}: {exc.path}: " if exc.path else f"{exc.source}: "
     assert msg.startswith(where), msg
+    assert "\n" not in msg and len(exc.problem) <= MAX_PROBLEM_CHARS, f"{len(msg)} characters: {msg[:300]!r}"
     assert exc.source, msg
     parsed, doc = doc_of(exc.source, texts)
     if not exc.path:
         assert _FILE_LEVEL.match(exc.problem), f"no field path and not a file-level problem: {msg}"
         if not parsed:
-            assert exc.problem.startswith("malformed YAML at line"), msg
+            assert exc.problem.startswith(("malformed YAML at line", "YAML refused at line")), msg
         return "refused"
     assert parsed, f"the file does not parse, but the message names a field: {msg}"
     assert path_names_a_node(doc, exc.path), f"{exc.path!r} names no node of {exc.source}: {msg}"
@@ -247,12 +254,13 @@ TAGS = [
     "!custom {{x: 1}}",
     "!<tag:example.com,2000:app/foo> bar",
 ]
+CANARY = "@CANARY@"
 TOKENS = st.sampled_from([
     "{", "}", "[", "]", ": ", ":", ", ", "- ", "\n", "\n  ", "\n    ", "  ", "\t", "? ", "'", '"', "#", "---\n",
     "...\n", "%YAML 1.1\n", "%TAG ! tag:x,2000:\n", "&a ", "*a", "<<: ", "|\n  ", ">\n  ", "~", "null", "true",
     ".nan", ".inf", "-.inf", "1e-3", "1e400", "1" + "0" * 400, "-1", "0", "0x1F", "0o17", "1_000", "12:30:00",
     "\\x00", "\x00", "\x07", "\ufeff", "\u2028", "\x85", "é", *SCHEMA_KEYS[:40],
-    *(t.format(canary="/nonexistent/canary") for t in TAGS),
+    *(t.format(canary=CANARY) for t in TAGS),  # the test puts its own canary path in place of CANARY
 ]) | st.text(max_size=6)
 
 
@@ -326,13 +334,27 @@ def test_yaml_token_soup(tree: Path) -> None:
     @given(prefix=st.sampled_from(["", "name: t\ncontroller: {name: pid}\n", "name: t\ncontroller:\n  "]),
            tokens=st.lists(TOKENS, max_size=30))
     def run(prefix: str, tokens: list[str]) -> None:
-        text = prefix + "".join(tokens)
+        text = (prefix + "".join(tokens)).replace(CANARY, str(canary))
         source = _write(target, text)
         tally.add(check_outcome(lambda: load_scenario(source), {source: text}))
 
+    canary = tree / "canary-soup"  # a writable place: a tag that ran code would create it
     run()
     tally.close()
-    assert not Path("/nonexistent/canary").exists()
+    assert not canary.exists(), "a YAML tag ran code"
+
+
+def test_the_canary_catches_a_tag_that_runs_code(tmp_path: Path) -> None:
+    """The canary check of the fuzz suites can fail: the payload of the tags, run as code (what an unsafe
+    loader would do), creates the canary, and the project's loader refuses the tag without creating it."""
+    canary = tmp_path / "canary"
+    tag = TAGS[1].format(canary=canary)  # !!python/object/apply:builtins.exec ["open(canary, 'w').close()"]
+    exec(yaml.safe_load(tag.split(" ", 1)[1])[0])  # noqa: S102 - our own payload, as an unsafe loader runs it
+    assert canary.exists()
+    canary.unlink()
+    with pytest.raises(ScenarioError):
+        load_scenario(_write(tmp_path / "s.yaml", f"name: t\ncontroller: {{name: pid}}\nseed: {TAGS[1].format(canary=canary)}\n"))
+    assert not canary.exists()
 
 
 def test_raw_bytes(tree: Path) -> None:
@@ -547,6 +569,109 @@ def test_random_overrides() -> None:
 
 
 # --------------------------------------------------------------------------------------------------
+# Alias bombs ("billion laughs"): nested anchors that expand to fan**levels leaves
+
+
+def bomb_lines(levels: int, fan: int, name: str = "b") -> list[str]:
+    """``{name}0: &{name}0 lol`` then ``{name}k: &{name}k [*{name}k-1, ...]`` (``fan`` aliases), k = 1..levels."""
+    lines = [f"{name}0: &{name}0 lol"]
+    lines += [f"{name}{k}: &{name}{k} [" + ", ".join([f"*{name}{k - 1}"] * fan) + "]" for k in range(1, levels + 1)]
+    return lines
+
+
+def _indented(lines: list[str], indent: str) -> str:
+    return "".join(f"{indent}{line}\n" for line in lines)
+
+
+def _cpu_s(call) -> float:
+    """Process CPU time of ``call()`` (whatever it raises): other processes' load does not count in it."""
+    t0 = time.process_time()
+    try:
+        call()
+    except ScenarioError:
+        pass
+    return time.process_time() - t0
+
+
+def test_alias_bombs(tree: Path) -> None:
+    """80 alias bombs of 3..12 levels, fan 3..12 (up to 12**12 leaves), as a gain value, as an unknown key
+    anywhere, in a reference, or as a --set value, with or without other --set overrides (which copy the
+    raw mapping): each is loaded or refused (a one-line message naming file, line and column) in bounded
+    work, which here means at most 200x the CPU time of loading quick.yaml, measured in this test."""
+    tally = Tally("alias_bombs")
+    target = tree / "examples" / "fuzz-bomb.yaml"
+    quick = tree / "examples" / "quick.yaml"
+    baseline = sorted(_cpu_s(lambda: load_scenario(quick)) for _ in range(5))[2]
+    worst: list[float] = [0.0]
+
+    @fuzz_settings(MIN_TRIED["alias_bombs"])
+    @given(levels=st.integers(3, 12), fan=st.integers(3, 12),
+           where=st.sampled_from(["gain", "top", "reference", "set_value"]),
+           other_sets=st.sampled_from([{}, {"duration_s": 1.0}, {"controller.name": "pid", "seed": 3}]))
+    def run(levels: int, fan: int, where: str, other_sets: dict[str, Any]) -> None:
+        lines = bomb_lines(levels, fan)
+        overrides = dict(other_sets)
+        text = "name: t\n"
+        if where == "gain":
+            text += "controller:\n  name: pid\n  gains:\n" + _indented(lines, "    ") + f"    kp: *b{levels}\n"
+        elif where == "top":
+            text += "controller: {name: pid}\n" + _indented(lines, "")
+        elif where == "reference":
+            text += "controller: {name: pid}\nreference:\n  roll:\n    - type: constant\n" + _indented(lines, "      ")
+        else:
+            text += "controller: {name: pid}\n"
+            flow = "{" + ", ".join(lines) + "}"
+            t0 = time.process_time()
+            try:
+                key, value = parse_override(f"controller.gains.kp={flow}")
+            except ScenarioError as exc:
+                worst[0] = max(worst[0], (time.process_time() - t0) / baseline)
+                msg = str(exc)
+                assert msg.startswith("<override>: controller.gains.kp: value "), msg[:300]
+                assert "alias" in msg and "\n" not in msg and len(exc.problem) <= MAX_PROBLEM_CHARS, msg[:300]
+                tally.add("refused")
+                return
+            assert fan ** levels <= 2 * YAML_LIMITS["nodes"], "a --set bomb past the node limit was parsed"
+            overrides[key] = value
+        source = _write(target, text)
+        outcome: list[str] = []
+
+        def load() -> None:
+            try:
+                load_scenario(source, overrides or None)
+            except ScenarioError as exc:
+                if where == "set_value":  # about the overridden field, which the file does not have
+                    assert str(exc).startswith(f"{source}: controller.gains") and len(exc.problem) <= MAX_PROBLEM_CHARS
+                    outcome.append("refused")
+                    return
+            outcome.append(check_outcome(lambda: load_scenario(source, overrides or None), {source: text}))
+
+        cpu = _cpu_s(load)
+        worst[0] = max(worst[0], cpu / baseline)
+        if fan ** levels > 2 * YAML_LIMITS["nodes"]:
+            assert outcome == ["refused"], "a bomb past the node limit was loaded"
+        tally.add(outcome[0])
+
+    run()
+    print(f"[fuzz] alias bombs: worst {worst[0]:.1f}x the CPU time of loading quick.yaml ({baseline * 1e3:.2f} ms)")
+    assert worst[0] <= 200, f"an alias bomb took {worst[0]:.0f}x the CPU time of loading quick.yaml"
+    tally.close()
+
+
+def test_the_billion_laughs_is_refused_at_its_line_and_column(tmp_path: Path) -> None:
+    """The issue's input: 9 levels of 9 aliases (9**9 leaves) as a gain value, and anywhere with a --set."""
+    as_gain = "name: t\ncontroller:\n  name: pid\n  gains:\n" + _indented(bomb_lines(9, 9), "    ") + "    kp: *b9\n"
+    anywhere = "name: t\ncontroller: {name: pid}\n" + _indented(bomb_lines(9, 9), "")
+    for text, overrides in ((as_gain, None), (anywhere, {"duration_s": 1.0})):
+        source = _write(tmp_path / "bomb.yaml", text)
+        with pytest.raises(ScenarioError) as info:
+            load_scenario(source, overrides)
+        msg = str(info.value)
+        assert re.match(rf"{re.escape(source)}: YAML refused at line \d+, column \d+: ", msg), msg
+        assert "alias" in msg and "\n" not in msg and len(msg) < len(source) + MAX_PROBLEM_CHARS, msg
+
+
+# --------------------------------------------------------------------------------------------------
 # Regression tests for what the fuzzers found
 
 
@@ -565,16 +690,20 @@ def test_fuzz_regressions_are_scenario_errors(tmp_path: Path, text: str, path: s
     assert (info.value.source, info.value.path) == (source, path), str(info.value)
 
 
-@pytest.mark.parametrize("value, exc", [
-    ("!!float abc", "ValueError"), ("!!bool maybe", "KeyError"), ("!!timestamp 2001-13-45x", "AttributeError"),
-    ("!!map [1]", "TypeError"), ("1" + "0" * 4400, "ValueError"),  # more digits than int() converts
+@pytest.mark.parametrize("value", [
+    "!!float abc", "!!bool maybe", "!!timestamp 2001-13-45x", "!!map [1]",
+    "1" + "0" * 4400,  # more digits than int() converts
 ])
-def test_pyyaml_constructor_failures_are_located_yaml_errors(tmp_path: Path, value: str, exc: str) -> None:
-    """PyYAML's constructors raise plain exceptions on these (not YAMLError): reported as malformed YAML
-    at the value, on one line."""
+def test_pyyaml_constructor_failures_are_located_yaml_errors(tmp_path: Path, value: str) -> None:
+    """PyYAML's constructors raise plain exceptions on these (which one is PyYAML's business and changes
+    between its releases): each is a ScenarioError naming the file, the line and column of the value,
+    on one line of readable length."""
     source = _write(tmp_path / "bad.yaml", f"name: t\ncontroller: {{name: pid}}\nseed: {value}\n")
-    with pytest.raises(ScenarioError, match=rf"^{re.escape(source)}: malformed YAML at line 3, column 7: cannot read .*\({exc}\)$"):
+    with pytest.raises(ScenarioError) as info:
         load_scenario(source)
+    msg = str(info.value)
+    assert msg.startswith(f"{source}: malformed YAML at line 3, column 7: "), msg
+    assert "\n" not in msg and len(info.value.problem) <= MAX_PROBLEM_CHARS, msg
 
 
 @pytest.mark.parametrize("text, path", [

@@ -566,7 +566,8 @@ def test_runs_that_are_no_run_are_refused_before_they_start(scenarios_dir, overr
 
 
 def test_a_gains_file_key_that_is_not_a_string_is_named(tmp_path, scenarios_dir):
-    """``0:`` in a gains preset (found by tests/test_fuzz_scenario.py: the blame search took len() of the key)."""
+    """``0:`` in a gains preset (found by tests/test_fuzz_scenario.py: the blame search took len() of the key);
+    the path shows it as the file has it, an integer key (``[0]``), as every other path does."""
     import shutil
 
     gains = tmp_path / "gains"
@@ -576,5 +577,38 @@ def test_a_gains_file_key_that_is_not_a_string_is_named(tmp_path, scenarios_dir)
     (gains / "aismc.yaml").write_text(yaml.safe_dump(data))
     source = tmp_path / "s.yaml"
     source.write_text(f"name: t\nvehicle: {scenarios_dir / 'vehicles' / 'paper-quad.yaml'}\ncontroller: {{name: aismc}}\n")
-    with pytest.raises(ScenarioError, match=r"presets\.paper\.0: unknown aismc gain"):
+    with pytest.raises(ScenarioError, match=r"presets\.paper\[0\]: unknown aismc gain"):
         load_scenario(source, gains_dir=gains)
+
+
+# --------------------------------------------------------------------------------------------------
+# What the loader will expand, and how long a message may get (the alias bombs are in test_fuzz_scenario.py)
+
+
+def test_a_vehicle_path_that_is_a_directory_says_so(tmp_path: Path) -> None:
+    (tmp_path / "vehicles").mkdir()
+    with pytest.raises(ScenarioError, match=r"vehicle: vehicle file \S*vehicles is a directory, expected a YAML file"):
+        load_scenario(write_yaml(tmp_path, {**MINIMAL, "vehicle": "vehicles"}))
+
+
+@pytest.mark.parametrize("text, problem", [
+    ("a: &a [*a]\n", r"YAML refused at line 1, column 4: an alias refers to a node that contains it"),
+    ("x: &x 1\ny: [" + ", ".join(["*x"] * 501) + "]\n", r"YAML refused at line 1, column 4: more than 500 aliases"),
+    ("name: t\ncontroller: {name: pid}\ndescription: '" + "x" * (1 << 20) + "'\n", r"file too large: more than 1,048,576 bytes"),
+])
+def test_documents_past_the_loader_limits_are_refused(tmp_path: Path, text: str, problem: str) -> None:
+    source = write_yaml(tmp_path, text)
+    with pytest.raises(ScenarioError, match=rf"^{re.escape(str(source))}: {problem}"):
+        load_scenario(source)
+
+
+def test_a_quoted_value_is_cut_to_a_readable_length(tmp_path: Path) -> None:
+    """A 100,000-character value is shown by its first characters and its length, on one line."""
+    source = write_yaml(tmp_path, {**MINIMAL, "seed": "7" * 50_000 + "x" * 50_000})
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(source)
+    msg = str(info.value)
+    assert info.value.path == "seed" and "(100,002 characters)" in msg and len(msg) < len(str(source)) + 200, msg
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(write_yaml(tmp_path, MINIMAL), {"seed": "y" * 100_000})
+    assert "set by override seed='yyy" in str(info.value) and len(str(info.value)) < len(str(source)) + 300
