@@ -374,8 +374,14 @@ def test_a_per_run_key_signs_the_whole_loop_through_the_relay(tmp_path, monkeypa
     s = r.summary
     assert s["signing"] is True and s["status"] == "completed"
     vehicle, companion, relay = s["link"]["vehicle"], s["link"]["companion"], s["link"]["relay"]
-    assert vehicle["signing"]["accepted"] >= 100 and vehicle["signing"]["refused_total"] == 0
-    assert companion["signing"]["accepted"] >= 100 and companion["signing"]["refused_total"] == 0
+    # Everything that arrived was signed and accepted: every command the vehicle took and every sample the
+    # companion read came through signing (how many arrive in 1 s of wall time is the machine's business).
+    vsum = json.loads((tmp_path / "vehicle_summary.json").read_text())
+    csum = json.loads((tmp_path / "companion_summary.json").read_text())
+    assert vsum["commands"]["accepted"] >= 1 and csum["link"]["attitude_received"] >= 1
+    assert vehicle["signing"]["accepted"] >= vsum["commands"]["received"] and vehicle["signing"]["refused_total"] == 0
+    assert companion["signing"]["accepted"] >= csum["link"]["attitude_received"]
+    assert companion["signing"]["refused_total"] == 0
     for side in ("a", "b"):
         assert relay["sides"][side]["signing"]["enabled"] and relay["sides"][side]["signing"]["refused_total"] == 0
     # Every frame the companion sent (its tlog) is signed; the key itself is written nowhere.
@@ -400,18 +406,25 @@ def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
     result: dict = {}
     t = threading.Thread(target=lambda: result.setdefault("r", run_relay(LinkSpec(), opts)), daemon=True)
     t.start()
-    time.sleep(0.3)
     vehicle = Endpoint(f"udpout:127.0.0.1:{pa}", 1, 1, signing_key=key).start()
     companion = Endpoint(f"udpout:127.0.0.1:{pb}", 1, 191, signing_key=key).start()
     rogue = Endpoint(f"udpout:127.0.0.1:{pa}", 1, 1).start()  # spoofs the vehicle, no key
     try:
-        companion.send(companion.mav.heartbeat_encode(18, 8, 0, 0, 4))  # the relay learns side b's peer
-        time.sleep(0.1)
+        # The relay learns side b's peer from its HEARTBEAT: say it until the relay echoes one of the
+        # vehicle's back (then both sides are known), however long the relay thread takes to start.
+        got: list = []
+        deadline = time.monotonic() + 5.0
+        while time.monotonic() < deadline:
+            companion.send(companion.mav.heartbeat_encode(18, 8, 0, 0, 4))
+            vehicle.send(vehicle.mav.heartbeat_encode(2, 3, 0, 0, 4))
+            if companion.wait(0.05) and any(m.get_type() == "HEARTBEAT" for m in companion.poll()):
+                break
         for k in range(20):
             vehicle.send(vehicle.mav.attitude_encode(10 * k, 0.1, 0.0, 0.0, 0.0, 0.0, 0.0))
             rogue.send(rogue.mav.attitude_encode(10 * k + 5, 3.0, 0.0, 0.0, 0.0, 0.0, 0.0))
-        time.sleep(0.2)
-        got = [m for m in companion.poll() if m.get_type() == "ATTITUDE"]
+        while len(got) < 20 and time.monotonic() < deadline + 5.0:  # loopback: no loss, only delay
+            if companion.wait(0.05):
+                got += [m for m in companion.poll() if m.get_type() == "ATTITUDE"]
     finally:
         for ep in (vehicle, companion, rogue):
             ep.stop()

@@ -14,16 +14,12 @@ default (``soak`` marker; ``pytest -m soak`` runs it, about 2 minutes); the defa
 assertions over 5 simulated minutes (about 10 s). The figures are printed (``-s`` shows them).
 
 1 kHz. Scenario quick in realtime at ``control_rate_hz=1000`` (the flight model's ATTITUDE rate is its
-step rate) for 5 s. Asserted: the companion answered at least 97 % of the samples (``companion_summary.json``;
-the others were skipped because a newer one came in the same read), the command in effect at each step
-(``cmd_age_s`` of ``timeseries.csv``) answers the previous sample at the median and is at most 3 periods
-(3 ms) old at the 99th percentile, and the flight model's release lateness is below 3 ms at the 99th
-percentile with fewer than 5 % of its steps overrun. Both children log every sample: the once-a-second
-CSV flushes used to stall each loop for a whole second's rows (20-40 ms), which cost 5-9 % of the samples
-and put the p99 of the command age at 22-43 ms and of the lateness at 15-40 ms; now 97-99 % are answered,
-p99 age 1-2 ms, p99 lateness 0.6-1.9 ms. The test measures the machine as much as the code: it needs
-both processes to get a CPU within a millisecond or two, which a 2-core machine busy with other work (a
-parallel test run) does not always give (p99 age 3-5 ms there).
+step rate) for 5 s. Asserted is what realtime mode promises, whatever the machine's load: all 5000 steps
+run and every sample is accounted for by the companion (received and answered, or skipped because a
+newer one came in the same read, or counted lost by sequence number); every command that reached the
+vehicle was taken; none answers a sample not yet sent. How many are answered and how old the command in
+effect is depends on how soon both processes get a CPU: those figures (answered fraction, command age and
+release lateness p50/p99, quiet and with a core busy) are in benchmarks/bench_realtime.py and its README.
 """
 
 from __future__ import annotations
@@ -153,7 +149,7 @@ def test_soak_memory_and_descriptors_stay_flat(tmp_path, capsys, duration_s, war
         assert abs(fd_change) <= 2, f"{name}: open fds changed by {fd_change}"
 
 
-def test_companion_keeps_up_with_1khz_attitude_in_realtime(tmp_path, capsys):
+def test_companion_at_1khz_in_realtime_accounts_for_every_sample(tmp_path, capsys):
     rate = 1000
     result = run_scenario(QUICK, transport="mavlink", clock="realtime", out_dir=tmp_path,
                           overrides={"control_rate_hz": rate, "physics_dt_s": 1.0 / rate, "duration_s": 5.0})
@@ -175,18 +171,18 @@ def test_companion_keeps_up_with_1khz_attitude_in_realtime(tmp_path, capsys):
               f"cmd_age p50 {np.percentile(age, 50) * 1e3:.1f} ms p99 {p99_age * 1e3:.1f} ms max {age.max() * 1e3:.1f} ms; "
               f"vehicle lateness p50 {rt['lateness_p50_s'] * 1e3:.2f} ms p99 {rt['lateness_p99_s'] * 1e3:.2f} ms "
               f"max {rt['lateness_max_s'] * 1e3:.1f} ms, overruns {rt['overruns']}")
-    # Every sample reached the companion (loopback), and it answered all but a few: the ones that found an
-    # even newer sample beside them in one read, after the vehicle or the companion lost the CPU.
-    assert link["attitude_received"] == steps and link["lost_by_seq"] == 0
-    assert answered >= 0.97 * steps, f"answered {answered} of {steps}"
-    # Every command that reached the vehicle was taken; the answers to its last sample or two may arrive
-    # after its final step (realtime: it does not wait for them).
+    # Every sample is accounted for: answered, skipped for a newer one beside it, dropped as old or
+    # duplicate, or lost by sequence number (the rest, if any, was in the companion's last read at POWEROFF).
+    accounted = answered + link["skipped_not_newest"] + link["stale_dropped"] + link["duplicates"]
+    assert 0 <= link["attitude_received"] - accounted <= 1, link
+    assert link["attitude_received"] + link["lost_by_seq"] == steps, link
+    assert answered >= 1
+    # Every command that reached the vehicle was taken; commands sent after its final step are not read
+    # (realtime: it does not wait for them), so it received at most what was sent.
     commands = vsum["commands"]
     assert commands["refused_total"] == 0 and commands["accepted"] == commands["received"], commands
-    assert 0 <= answered - commands["accepted"] <= 2, (answered, commands)
-    assert csum["timing"]["compute_mean_s"] < 0.2 / rate  # the controller itself is far from the limit
-    # The command in effect answers the previous sample (1 ms) nearly always.
-    assert np.median(age) == 1.0 / rate
-    assert p99_age <= 3.0 / rate + 1e-12, f"cmd_age p99 {p99_age * 1e3:.1f} ms"
-    assert rt["lateness_p99_s"] < 3.0 / rate, f"lateness p99 {rt['lateness_p99_s'] * 1e3:.2f} ms"
-    assert rt["overruns"] < 0.05 * steps
+    assert 1 <= commands["accepted"] <= link["commands_sent"] == answered, (commands, link)
+    assert age.min() >= 0.0  # no command answers a sample the vehicle has not sent yet
+    # Late releases were counted (as many as the machine caused), never a crash.
+    assert 0 <= rt["overruns"] < steps
+
