@@ -50,7 +50,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from controller.types import Attitude, Torque
-from sitl import run_scenario
+from aismc_sitl import run_scenario
 from sitl.runner import (
     ExitStatus,
     build_control_stack,

@@ -219,7 +219,7 @@ def pingpong(kind: str, steps: int, pin: str, cpu: int = DEFAULT_CPU) -> dict[st
     ``pin``: "yes" both on ``cpu``, "no" wherever the scheduler puts them, "split" the vehicle role on
     ``cpu`` and the companion role on another CPU.
     """
-    from sitl.launcher import free_udp_port
+    from aismc_sitl.launcher import free_udp_port
 
     port = free_udp_port()
     cpus = {"yes": (cpu, cpu), "no": (None, None), "split": (cpu, _split_cpu(cpu) if pin == "split" else None)}[pin]
@@ -251,7 +251,7 @@ def pingpong(kind: str, steps: int, pin: str, cpu: int = DEFAULT_CPU) -> dict[st
 
 def lockstep_once(scenario: Path, pin: bool, cpu: int = DEFAULT_CPU, profile_dir: Path | None = None) -> dict[str, Any]:
     """One ``run_scenario(..., transport="mavlink")`` call: whole-call wall time and the loop's own timing."""
-    from sitl import run_scenario
+    from aismc_sitl import run_scenario
     from sitl.runner import ExitStatus
 
     env_key = "AISMC_SITL_PROFILE_DIR"

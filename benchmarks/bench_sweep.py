@@ -4,7 +4,7 @@ What is measured:
 
 * ``sweep``: one grid of points (default paper scenario 1, 10 s each, ``transport="mavlink"``, clock
   lockstep, latency {0, 20} ms x loss {0, 0.1} x controllers {aismc:robust, pid} = 8 points) run by
-  :func:`sitl.sweep.run_sweep` (``plots=False``, each call its own temporary output folder) once with
+  :func:`aismc_sitl.sweep.run_sweep` (``plots=False``, each call its own temporary output folder) once with
   ``workers=2`` and once with ``workers=1`` (points one after another), in the same process. With
   ``--repeats N`` the two alternate (1, 2, 2, 1, 1, 2, ...), so that a change in machine load hits both
   alike. The figure is SITL runs per minute of wall time of the whole ``run_sweep`` call (pool start,
@@ -131,7 +131,7 @@ class _Others:
 def bench_sweep(scenario: str, duration_s: float, latency_ms: Sequence[float], loss: Sequence[float],
                 controllers: Sequence[str], workers: int, repeats: int, keep: Path | None,
                 out: Callable[[str], None]) -> dict[str, Any]:
-    from sitl.sweep import SweepSpec, expand, run_sweep, shorthand_axes
+    from aismc_sitl.sweep import SweepSpec, expand, run_sweep, shorthand_axes
 
     spec = SweepSpec(scenario=scenario, axes=tuple(shorthand_axes(latency_ms, loss)),
                      controllers=tuple(controllers), transport="mavlink", duration_s=duration_s,
@@ -199,8 +199,8 @@ def bench_sweep(scenario: str, duration_s: float, latency_ms: Sequence[float], l
 
 def _one_link_run(scenario: str, controller: str, overrides: dict[str, Any], cpu: int | None,
                   duration_s: float | None) -> dict[str, Any]:
-    from sitl import run_scenario
-    from sitl.launcher import LauncherOptions
+    from aismc_sitl import run_scenario
+    from aismc_sitl.launcher import LauncherOptions
 
     ov = {"clock": "lockstep", **({"duration_s": duration_s} if duration_s else {}), **overrides}
     opts = LauncherOptions() if cpu is None else LauncherOptions(cpu=cpu)

@@ -65,6 +65,7 @@ Not thread-safe: one caller (the flight-model loop, or the relay's loop) per :cl
 
 from __future__ import annotations
 
+import dataclasses
 import heapq
 import math
 import random
@@ -88,6 +89,7 @@ __all__ = [
     "link_preset",
     "LinkDirection",
     "direction_summary",
+    "link_to_dict",
     "STAT_KEYS",
     "BITS_PER_BYTE",
 ]
@@ -1093,3 +1095,18 @@ def direction_summary(direction: LinkDirection, spec: DirectionSpec, msg_type: s
             else None
         )
     return {"msg_type": msg_type, "configured": configured, "observed": observed}
+
+
+def _plain(value: Any) -> Any:
+    if dataclasses.is_dataclass(value) and not isinstance(value, type):
+        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
+    if isinstance(value, Mapping):
+        return {str(k): _plain(v) for k, v in value.items()}
+    if isinstance(value, (list, tuple)):
+        return [_plain(v) for v in value]
+    return value
+
+
+def link_to_dict(link: LinkSpec) -> dict[str, Any]:
+    """The LinkSpec as plain JSON data: field names as keys, as in a link section (every value is finite)."""
+    return _plain(link)

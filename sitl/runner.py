@@ -1,6 +1,6 @@
 """Build a run from a :class:`~sitl.spec.ScenarioSpec` and execute it in one process.
 
-``run_scenario`` is the entry point of the Python API and of ``aismc-sitl run``. The loop is sampled in
+``run_inprocess`` is the in-process transport of :func:`aismc_sitl.run_scenario`. The loop is sampled in
 simulated time: at every control instant ``t_k = k / control_rate_hz`` the sensor measures the plant,
 the control stack computes rotor speeds, and the plant integrates to ``t_{k+1}`` with them held.
 """
@@ -34,7 +34,6 @@ from .spec import ScenarioSpec
 __all__ = [
     "ExitStatus",
     "RunResult",
-    "run_scenario",
     "build_plant",
     "build_sensor",
     "build_control_stack",
@@ -186,40 +185,6 @@ def load_spec(path: str | Path) -> ScenarioSpec:
     if not isinstance(spec, ScenarioSpec):
         raise TypeError(f"{path}: not a resolved scenario")
     return spec
-
-
-def run_scenario(
-    scenario: str | Path | ScenarioSpec,
-    *,
-    controller: str | None = None,
-    seed: int | None = None,
-    overrides: Mapping[str, Any] | None = None,
-    out_dir: str | Path | None = None,
-    transport: str = "inprocess",
-    progress: Callable[[float], None] | None = None,
-    **transport_options: Any,
-) -> RunResult:
-    """Run one scenario and return its :class:`RunResult` (also written to ``out_dir`` if given).
-
-    ``controller`` is ``NAME`` or ``NAME:PRESET`` (e.g. ``aismc:robust``) and replaces the scenario's;
-    ``seed`` replaces its seed; ``overrides`` are dotted YAML paths applied before validation.
-    ``transport`` is ``inprocess`` (this process) or ``mavlink`` (flight model and companion as separate
-    processes talking MAVLink; options are passed on to the launcher).
-    """
-    spec = resolve_spec(scenario, controller, seed, overrides)
-    if transport == "inprocess":
-        if transport_options:
-            raise TypeError(f"unexpected options for the in-process transport: {sorted(transport_options)}")
-        result = run_inprocess(spec, progress)
-    elif transport == "mavlink":
-        from .launcher import run_mavlink  # imported lazily: only this transport needs processes
-
-        return run_mavlink(spec, out_dir=out_dir, progress=progress, **transport_options)  # writes out_dir itself
-    else:
-        raise ValueError(f"unknown transport {transport!r}; expected 'inprocess' or 'mavlink'")
-    if out_dir is not None:
-        result.write(out_dir)
-    return result
 
 
 def run_inprocess(

@@ -1,4 +1,4 @@
-"""The launcher's child processes (sitl/children.py): fork and exec start the same loop; none outlives the launcher."""
+"""The launcher's child processes (aismc_sitl/children.py): fork and exec start the same loop; none outlives the launcher."""
 
 from __future__ import annotations
 
@@ -13,8 +13,8 @@ from pathlib import Path
 
 import pytest
 
-from sitl import run_scenario
-from sitl.children import fork_is_safe, resolve_spawn
+from aismc_sitl import run_scenario
+from aismc_sitl.children import fork_is_safe, resolve_spawn
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "scenarios" / "examples" / "quick.yaml"
@@ -76,7 +76,7 @@ def test_no_child_outlives_a_killed_launcher(tmp_path, spawn):
     """SIGKILL the launcher mid-run: its children get SIGTERM (PR_SET_PDEATHSIG), stop cleanly and leave
     their logs complete to the last line."""
     out = tmp_path / "run"
-    code = (f"from sitl import run_scenario; run_scenario({str(QUICK)!r}, transport='mavlink', clock='realtime', "
+    code = (f"from aismc_sitl import run_scenario; run_scenario({str(QUICK)!r}, transport='mavlink', clock='realtime', "
             f"out_dir={str(out)!r}, spawn={spawn!r})")
     launcher = subprocess.Popen([sys.executable, "-c", code], cwd=ROOT, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     deadline = time.monotonic() + 30

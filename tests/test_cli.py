@@ -15,7 +15,7 @@ QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 
 def cli(*args: str, cwd: Path | None = None, timeout: float = 120) -> subprocess.CompletedProcess:
     return subprocess.run(
-        [sys.executable, "-m", "sitl.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=cwd or REPO
+        [sys.executable, "-m", "aismc_sitl.cli", *args], capture_output=True, text=True, timeout=timeout, cwd=cwd or REPO
     )
 
 

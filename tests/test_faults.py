@@ -51,8 +51,8 @@ os.environ.setdefault("MAVLINK20", "1")  # the loop speaks MAVLink 2: pymavlink 
 from pymavlink import mavutil  # noqa: E402
 from pymavlink.dialects.v20 import common as ml  # noqa: E402
 
-from sitl import run_scenario  # noqa: E402
-from sitl.launcher import ChildFailed, _read_optional  # noqa: E402
+from aismc_sitl import run_scenario  # noqa: E402
+from aismc_sitl.launcher import ChildFailed, _read_optional  # noqa: E402
 from sitl.runner import read_timeseries  # noqa: E402
 
 pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals, /proc and PR_SET_PDEATHSIG: Linux")
@@ -74,7 +74,7 @@ STALE = 1, 2, 3  # stale_state codes hold, hover, cut (4 is waiting: no command 
 
 def _launch(out: Path, duration_s: float, *sets: str) -> subprocess.Popen:
     """``aismc-sitl run`` of quick.yaml through the realtime MAVLink loop, in a session of its own."""
-    argv = [sys.executable, "-m", "sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
+    argv = [sys.executable, "-m", "aismc_sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
             "--out", str(out), "--quiet", "--set", f"duration_s={duration_s}"]
     for s in sets:
         argv += ["--set", s]
@@ -360,11 +360,11 @@ def test_an_old_command_is_never_applied_as_fresh(tmp_path):
     refused as too old, and no step applies as fresh a command older than the limit (+ one step). Met in the
     loop: a companion frozen longer than its socket buffer holds (Linux's default 208 KiB: about 2.5 s of
     100 Hz samples; the kernel drops the newest) answers on SIGCONT the newest sample it finds, seconds old."""
-    from sitl.launcher import free_udp_port
+    from aismc_sitl.launcher import free_udp_port
 
     out = tmp_path / "run"
     port = free_udp_port()
-    sim = subprocess.Popen([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect", f"udpin:127.0.0.1:{port}",
+    sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect", f"udpin:127.0.0.1:{port}",
                             "--clock", "realtime", "--set", "duration_s=1.0", "--out", str(out),
                             "--max-command-age", repr(MAX_AGE_S)],
                            cwd=REPO, stdout=subprocess.DEVNULL, stderr=subprocess.PIPE, text=True)
@@ -581,7 +581,7 @@ def test_killed_launcher_leaves_whole_logs_that_merge_recovers(tmp_path):
         gaps[name] = _assert_tlog_reaches(out / name, kill_wall)
     _figures(**{f"{name.replace('.', '_')}_gap_s": gap for name, gap in gaps.items()})
 
-    merge = subprocess.run([sys.executable, "-m", "sitl.cli", "merge", str(out)], cwd=REPO,
+    merge = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", "merge", str(out)], cwd=REPO,
                            capture_output=True, text=True, timeout=60)
     assert merge.returncode == 0, merge.stderr
     summary = json.loads((out / "summary.json").read_text())
@@ -597,7 +597,7 @@ def test_killed_launcher_leaves_whole_logs_that_merge_recovers(tmp_path):
 
 
 def test_merge_of_a_folder_without_a_run_is_a_clear_error(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "merge", str(tmp_path)], cwd=REPO,
+    proc = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", "merge", str(tmp_path)], cwd=REPO,
                           capture_output=True, text=True, timeout=60)
     assert proc.returncode == 2 and "scenario.pickle" in proc.stderr and "Traceback" not in proc.stderr
 

@@ -588,7 +588,7 @@ BAD_COMMANDS: dict[str, tuple[str, Callable[[random.Random], tuple]]] = {
 
 
 def expected_refusal(src: tuple[int, int], target: tuple[int, int], group: int, controls) -> str | None:
-    """The sim's documented rule (sitl/mavlink_server.py): commander, target, group, then controls[0..3]."""
+    """The sim's documented rule (aismc_sitl/flight_model.py): commander, target, group, then controls[0..3]."""
     if src != COMMANDER:
         return "not_allowed"
     if target[0] != SIM_ID[0] or target[1] not in (SIM_ID[1], 0):
@@ -822,14 +822,14 @@ def flood(port: int, inode: str, sim: subprocess.Popen, pools: tuple[list[FloodI
 def run_sim_and_companion(out: Path, pools=None) -> tuple[int, str, dict, FloodReport | None]:
     port = free_udp_port()
     common = [str(QUICK), "--set", f"duration_s={SIM_STEPS // 100}"]
-    sim = subprocess.Popen([sys.executable, "-m", "sitl.cli", "sim", *common, "--connect", f"udpin:127.0.0.1:{port}",
+    sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.cli", "sim", *common, "--connect", f"udpin:127.0.0.1:{port}",
                             "--clock", "lockstep", "--lockstep-timeout", "5", "--out", str(out / "sim")],
                            cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     procs = [sim]
 
     def start_companion() -> None:
         procs.append(subprocess.Popen(
-            [sys.executable, "-m", "sitl.cli", "companion", *common, "--connect", f"udpout:127.0.0.1:{port}",
+            [sys.executable, "-m", "aismc_sitl.cli", "companion", *common, "--connect", f"udpout:127.0.0.1:{port}",
              "--out", str(out / "companion")], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True))
 
     report = None
@@ -908,7 +908,7 @@ class FakeVehicle(Vehicle):
 
 def start_companion(port: int, out: Path) -> subprocess.Popen:
     return subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "companion", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
+        [sys.executable, "-m", "aismc_sitl.cli", "companion", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
          "--out", str(out)], cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
 

@@ -27,8 +27,8 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import ExitStatus, run_scenario
-from sitl.launcher import ChildFailed
+from aismc_sitl import ExitStatus, run_scenario
+from aismc_sitl.launcher import ChildFailed
 from sitl.runner import read_timeseries, resolve_spec, run_inprocess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -94,7 +94,7 @@ def test_outputs_and_tlog_readable_by_mavlogdump(tmp_path):
 
 def test_cli_run_through_mavlink(tmp_path):
     proc = subprocess.run(
-        [sys.executable, "-m", "sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--out", str(tmp_path),
+        [sys.executable, "-m", "aismc_sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--out", str(tmp_path),
          "--set", "duration_s=1.0", "--quiet"],
         capture_output=True, text=True, timeout=120,
     )
@@ -107,7 +107,7 @@ def test_killed_companion_is_reported_and_logs_kept(tmp_path):
     reports the death (which child, its exit status) with a non-zero exit, and the logs are readable."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
+        [sys.executable, "-m", "aismc_sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
          "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True,
     )
@@ -150,7 +150,7 @@ def test_ctrl_c_stops_both_children_and_keeps_the_logs(tmp_path):
     """Ctrl-C at a terminal sends SIGINT to the whole foreground process group: launcher and children."""
     out = tmp_path / "run"
     proc = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
+        [sys.executable, "-m", "aismc_sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
          "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
     )
@@ -172,12 +172,12 @@ def test_ctrl_c_stops_both_children_and_keeps_the_logs(tmp_path):
 
 
 def test_unreachable_endpoint_is_a_clear_error_in_bounded_time(tmp_path):
-    from sitl.launcher import free_udp_port
+    from aismc_sitl.launcher import free_udp_port
 
     port = free_udp_port()  # nothing listens on this TCP port either (checked below)
     t0 = time.monotonic()
     proc = subprocess.run(
-        [sys.executable, "-m", "sitl.cli", "companion", "--connect", f"tcp:127.0.0.1:{port}", "--heartbeat-timeout", "2"],
+        [sys.executable, "-m", "aismc_sitl.cli", "companion", "--connect", f"tcp:127.0.0.1:{port}", "--heartbeat-timeout", "2"],
         capture_output=True, text=True, timeout=60,
     )
     elapsed = time.monotonic() - t0

@@ -1,7 +1,7 @@
 """The scenario's ``link`` acting on real MAVLink runs (flight model and companion as two processes), and
 what the runs measure of it.
 
-In lockstep the flight model applies the link in simulated time (:mod:`sitl.mavlink_server`): each message
+In lockstep the flight model applies the link in simulated time (:mod:`aismc_sitl.flight_model`): each message
 it sends is offered to the ``down`` direction at the step's sim time and written to the socket at the
 first step at or after its delivery time, everything due at one step in one datagram; each rotor command
 that reaches the socket is offered to ``up`` at the step's sim time and applied at the first step at or
@@ -35,8 +35,8 @@ import numpy as np
 import pytest
 from scipy import stats
 
-from sitl import ExitStatus, run_scenario
-from sitl.launcher import free_udp_port
+from aismc_sitl import ExitStatus, run_scenario
+from aismc_sitl.launcher import free_udp_port
 from sitl.runner import read_timeseries
 
 REPO = Path(__file__).resolve().parents[1]
@@ -206,7 +206,7 @@ def test_dead_peer_behind_an_emulated_link_costs_one_timeout(tmp_path):
 
     port = free_udp_port()
     sim = subprocess.Popen(
-        [sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect", f"udpin:127.0.0.1:{port}",
+        [sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect", f"udpin:127.0.0.1:{port}",
          "--clock", "lockstep", "--lockstep-timeout", "0.3", "--set", "duration_s=2",
          "--set", "link.both.latency_s=0.02", "--out", str(tmp_path)],
         cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)

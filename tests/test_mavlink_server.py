@@ -121,7 +121,7 @@ def garbage_frames(mav) -> dict[str, bytes]:
 
 
 def start_sim(port: int, *args: str, scenario: Path | None = QUICK) -> subprocess.Popen:
-    argv = [sys.executable, "-m", "sitl.cli", "sim"] + ([str(scenario)] if scenario else [])
+    argv = [sys.executable, "-m", "aismc_sitl.cli", "sim"] + ([str(scenario)] if scenario else [])
     argv += ["--connect", f"udpin:127.0.0.1:{port}", *args]
     return subprocess.Popen(argv, cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
 
@@ -346,7 +346,7 @@ def test_garbage_is_counted_and_the_loop_keeps_running(session):
 
 
 def test_lockstep_applies_the_answer_to_each_sample(session):
-    from sitl.mavlink_server import SERVER_COLUMNS
+    from aismc_sitl.flight_model import SERVER_COLUMNS
 
     header = (session.out / "vehicle.csv").read_text().splitlines()[0].split(",")
     assert tuple(header) == SERVER_COLUMNS
@@ -360,7 +360,7 @@ def test_lockstep_applies_the_answer_to_each_sample(session):
 
 def test_vehicle_csv_is_what_write_timeseries_writes(session, tmp_path):
     from sitl.runner import write_timeseries
-    from sitl.mavlink_server import SERVER_COLUMNS
+    from aismc_sitl.flight_model import SERVER_COLUMNS
 
     data = read_csv(session.out / "vehicle.csv")
     write_timeseries(tmp_path / "again.csv", SERVER_COLUMNS, data)
@@ -417,7 +417,7 @@ def test_port_in_use_is_a_clear_error_with_exit_2(procs):
 
 
 def test_bad_url_is_exit_2(procs):
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect", "serial:/dev/x"],
+    proc = subprocess.Popen([sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect", "serial:/dev/x"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     procs.append(proc)
     code, _, err = finish(proc)
@@ -442,7 +442,7 @@ def test_udpout_heartbeats_standby_at_1hz_wall_while_waiting_for_a_peer(procs):
     port = free_udp_port()
     listener = mavutil.mavlink_connection(f"udpin:127.0.0.1:{port}", source_system=255, dialect="common")
     procs.append(listener)
-    proc = subprocess.Popen([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect",
+    proc = subprocess.Popen([sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect",
                              f"udpout:127.0.0.1:{port}", "--clock", "lockstep", "--wait-peer", "2.5"],
                             cwd=REPO, stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True)
     procs.append(proc)
@@ -646,7 +646,7 @@ def test_divergence_ends_the_run_with_exit_1(procs, tmp_path):
 
 
 def test_options_are_checked_before_any_socket_opens():
-    from sitl.mavlink_server import ServerOptions, serve
+    from aismc_sitl.flight_model import ServerOptions, serve
     from sitl.runner import resolve_spec
 
     spec = resolve_spec(QUICK, None, None, None)
@@ -663,7 +663,7 @@ def test_options_are_checked_before_any_socket_opens():
 
 def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
     """``wait_peer_s = 0`` in freerun: ready at once with no peer; rotors at hover (state waiting)."""
-    from sitl.mavlink_server import ServerOptions, StaleState, serve
+    from aismc_sitl.flight_model import ServerOptions, StaleState, serve
     from sitl.runner import resolve_spec
 
     spec = resolve_spec(QUICK, None, None, {"duration_s": 1})
@@ -693,7 +693,7 @@ def _serve_answered(out_dir, monkeypatch, flush_s: float, fold: int):
     client in a thread; the log flush and the link-record fold at the given cadence. (result, server)."""
     import threading
 
-    import sitl.mavlink_server as ms
+    import aismc_sitl.flight_model as ms
     from sitl.runner import resolve_spec
 
     monkeypatch.setattr(ms, "_FLUSH_INTERVAL_S", flush_s)

@@ -27,13 +27,13 @@ os.environ["MAVLINK20"] = "1"  # before any connection is made: pymavlink picks 
 from pymavlink import mavutil  # noqa: E402
 
 from mavlink_bridge.link import PRESETS, LinkDirection  # noqa: E402
-from mavlink_bridge.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, RelayOptions, load_link, run_relay  # noqa: E402
+from aismc_sitl.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, RelayOptions, load_link, run_relay  # noqa: E402
 from sitl.runner import derived_seeds  # noqa: E402
 from sitl.scenario import scenario_from_mapping  # noqa: E402
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
-CLI = [sys.executable, "-m", "sitl.cli"]
+CLI = [sys.executable, "-m", "aismc_sitl.cli"]
 ML = mavutil.mavlink
 TIMEOUT_S = 10.0  # bound of every single wait
 

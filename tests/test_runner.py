@@ -8,7 +8,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import ExitStatus, run_scenario
+from aismc_sitl import ExitStatus, run_scenario
 from sitl.runner import read_timeseries, reference_signal, resolve_spec
 
 REPO = Path(__file__).resolve().parents[1]

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import ExitStatus, run_scenario
+from aismc_sitl import ExitStatus, run_scenario
 
 PAPER = Path(__file__).resolve().parents[1] / "scenarios" / "paper"
 NOISY = Path(__file__).resolve().parents[1] / "scenarios" / "examples" / "noisy-hover-300s.yaml"

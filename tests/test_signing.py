@@ -18,7 +18,7 @@ import pytest
 
 from mavlink_bridge.endpoint import Endpoint
 from mavlink_bridge.signing import KEY_ENV, SigningError, enable, generate_key, load_key, now_10us
-from sitl.launcher import free_udp_port
+from aismc_sitl.launcher import free_udp_port
 
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
@@ -263,7 +263,7 @@ def test_rogues_without_the_key_a_wrong_key_and_replays_do_not_move_the_vehicle(
     with a wrong key, signed with a wrong key and a far-future timestamp, and replaying the first run's
     signed commands. The second run's time series is the first one's, byte for byte; each kind of attack
     is refused under its reason."""
-    from sitl import run_scenario
+    from aismc_sitl import run_scenario
 
     key_file = tmp_path / "key"
     key_file.write_text(generate_key().hex())
@@ -306,7 +306,7 @@ def test_rogues_without_the_key_a_wrong_key_and_replays_do_not_move_the_vehicle(
 
 
 def test_sim_cli_refuses_a_bad_key_file_plainly(tmp_path):
-    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect",
+    proc = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect",
                            f"udpin:127.0.0.1:{free_udp_port()}", "--signing-key-file", str(tmp_path / "nope")],
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 2
@@ -325,7 +325,7 @@ def test_listening_beyond_loopback_unsigned_is_warned(capsys):
 
 
 def test_launcher_children_listen_on_loopback_only(tmp_path):
-    from sitl import run_scenario
+    from aismc_sitl import run_scenario
 
     run_scenario(QUICK, transport="mavlink", out_dir=tmp_path, overrides={"duration_s": 0.5})
     for child in json.loads((tmp_path / "processes.json").read_text())["children"]:
@@ -337,7 +337,7 @@ def test_launcher_children_listen_on_loopback_only(tmp_path):
 def test_without_signing_the_same_spoofing_rogue_does_move_the_vehicle(tmp_path):
     """The control case of the test above: the allow-list checks ids, and ids can be spoofed; only signing
     authenticates. Without it the rogue's answers (as 1/191) are taken and the trajectory changes."""
-    from sitl import run_scenario
+    from aismc_sitl import run_scenario
 
     overrides = {"duration_s": 20.0}
     base = tmp_path / "base"
@@ -364,11 +364,11 @@ def test_without_signing_the_same_spoofing_rogue_does_move_the_vehicle(tmp_path)
 def test_a_per_run_key_signs_the_whole_loop_through_the_relay(tmp_path, monkeypatch):
     """``signing=True`` in realtime with a non-ideal link: flight model, relay and companion share a fresh key
     (in their environment only); everything arrives signed and nothing is refused; the key is in no file."""
-    import sitl.launcher
-    from sitl import run_scenario
+    import aismc_sitl.launcher
+    from aismc_sitl import run_scenario
 
     key = generate_key()
-    monkeypatch.setattr(sitl.launcher, "generate_key", lambda: key)  # to look for it in the outputs
+    monkeypatch.setattr(aismc_sitl.launcher, "generate_key", lambda: key)  # to look for it in the outputs
     r = run_scenario(QUICK, controller="aismc:robust", transport="mavlink", clock="realtime", out_dir=tmp_path,
                      overrides={"duration_s": 1.0, "link.both.latency_s": 0.005}, signing=True)
     s = r.summary
@@ -390,7 +390,7 @@ def test_a_per_run_key_signs_the_whole_loop_through_the_relay(tmp_path, monkeypa
 def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
     """The relay with the key: an unsigned rogue's frames at its vehicle side are refused (counted) and never
     forwarded; the signed vehicle's frames reach the companion side with their signatures intact."""
-    from mavlink_bridge.relay import RelayOptions, run_relay
+    from aismc_sitl.relay import RelayOptions, run_relay
     from mavlink_bridge.link import LinkSpec
 
     key = generate_key()
@@ -423,7 +423,7 @@ def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
 
 
 def test_sim_cli_refuses_a_bad_allow_entry_plainly():
-    proc = subprocess.run([sys.executable, "-m", "sitl.cli", "sim", str(QUICK), "--connect",
+    proc = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", "sim", str(QUICK), "--connect",
                            f"udpin:127.0.0.1:{free_udp_port()}", "--allow", "1:300"],
                           capture_output=True, text=True, timeout=60, cwd=ROOT)
     assert proc.returncode == 2

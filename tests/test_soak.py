@@ -37,7 +37,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import ExitStatus, run_scenario
+from aismc_sitl import ExitStatus, run_scenario
 from sitl.runner import read_timeseries
 
 REPO = Path(__file__).resolve().parents[1]
@@ -66,7 +66,7 @@ class Sampler:
     """RSS and fd count of each child every ``period_s`` from ``on_started`` on, and the progress reports.
 
     The thread starts in ``on_started``, after the launcher made its children (a launcher with a second
-    thread would not fork them: :func:`sitl.children.fork_is_safe`)."""
+    thread would not fork them: :func:`aismc_sitl.children.fork_is_safe`)."""
 
     def __init__(self, period_s: float = 0.25):
         self.period_s = period_s

@@ -23,7 +23,7 @@ from pathlib import Path
 import pytest
 
 from sitl.errors import ScenarioError
-from sitl.sweep import (
+from aismc_sitl.sweep import (
     LOSS_RATE_PATH,
     SweepProgress,
     SweepSpec,
@@ -63,7 +63,7 @@ def _read_csv(path: Path) -> list[dict[str, str]]:
 
 
 def cli(*args: str, timeout: float = 120) -> subprocess.CompletedProcess:
-    return subprocess.run([sys.executable, "-m", "sitl.cli", *args], capture_output=True, text=True,
+    return subprocess.run([sys.executable, "-m", "aismc_sitl.cli", *args], capture_output=True, text=True,
                           timeout=timeout, cwd=REPO)
 
 
@@ -118,8 +118,8 @@ def test_loss_rate_above_zero_also_sets_the_loss_kind():
 
 
 def test_cli_shorthands_and_axes_parse_into_the_spec(tmp_path):
-    from sitl.cli import build_parser
-    from sitl.sweep import spec_from_args
+    from aismc_sitl.cli import build_parser
+    from aismc_sitl.sweep import spec_from_args
 
     args = build_parser().parse_args([
         "sweep", str(QUICK), "--latency-ms", "0", "10", "80", "--loss", "0", "0.2", "--axis",
@@ -256,7 +256,7 @@ def test_replay_command_reproduces_the_points_time_series_bit_for_bit(inprocess_
     row = result.row("p0003")  # pid, disturbance 0.002 N m, noise 0.001 rad: every override in use
     argv = shlex.split(row["replay"])
     assert argv[:2] == ["aismc-sitl", "run"] and "--set" in argv
-    proc = subprocess.run([sys.executable, "-m", "sitl.cli", *argv[1:]], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", *argv[1:]], capture_output=True, text=True,
                           timeout=60, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     replay = Path(argv[argv.index("--out") + 1]) / "timeseries.csv"
@@ -274,7 +274,7 @@ def test_mavlink_grid_with_two_workers_completes_and_replays_bit_for_bit(tmp_pat
     row = result.row("p0007")
     argv = shlex.split(row["replay"])
     assert argv[argv.index("--transport") + 1] == "mavlink"
-    proc = subprocess.run([sys.executable, "-m", "sitl.cli", *argv[1:]], capture_output=True, text=True,
+    proc = subprocess.run([sys.executable, "-m", "aismc_sitl.cli", *argv[1:]], capture_output=True, text=True,
                           timeout=120, cwd=REPO)
     assert proc.returncode == 0, proc.stderr
     replay = Path(argv[argv.index("--out") + 1]) / "timeseries.csv"
@@ -352,7 +352,7 @@ def test_cli_runs_a_sweep_file_with_options_over_it(tmp_path):
 
 
 def test_missing_cluster_extra_is_named(tmp_path):
-    code = ("import sys; sys.modules['distributed'] = None; from sitl.cli import main; "
+    code = ("import sys; sys.modules['distributed'] = None; from aismc_sitl.cli import main; "
             f"sys.exit(main(['sweep', {str(QUICK)!r}, '--transport', 'inprocess', '--scheduler', 'tcp://127.0.0.1:1', "
             f"'--out', {str(tmp_path)!r}, '--quiet']))")
     proc = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, timeout=60, cwd=REPO)

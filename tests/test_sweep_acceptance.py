@@ -12,7 +12,7 @@ from pathlib import Path
 import numpy as np
 
 from sitl.runner import read_timeseries
-from sitl.sweep import SweepSpec, run_sweep
+from aismc_sitl.sweep import SweepSpec, run_sweep
 
 REPO = Path(__file__).resolve().parents[1]
 LATENCIES_S = (0.0, 0.01, 0.02, 0.04, 0.08)

@@ -10,7 +10,7 @@ from __future__ import annotations
 import argparse
 from pathlib import Path
 
-from sitl import run_scenario
+from aismc_sitl import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 

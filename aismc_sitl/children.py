@@ -4,10 +4,10 @@ Each child runs one ``aismc-sitl`` subcommand (``sim``, ``companion``, ``relay``
 talking MAVLink over real sockets; its stdout (JSON event lines) is a pipe the launcher reads, its stderr a
 file beside the logs. The two ways to start one differ only in what the new process costs:
 
-* ``exec``: ``python -m sitl.cli ...`` (:class:`subprocess.Popen`). Every child imports numpy, pymavlink and
+* ``exec``: ``python -m aismc_sitl.cli ...`` (:class:`subprocess.Popen`). Every child imports numpy, pymavlink and
   the project again: about 0.3 s of CPU before its first message, which is most of a short sweep point.
 * ``fork``: ``os.fork()`` and the subcommand's ``main(argv)`` in the copy, which has every module already imported
-  (the sweep's workers import them once, :func:`preload`). Only on Linux, and only from a process with a
+  (the launcher imports them). Only on Linux, and only from a process with a
   single thread (forking a process with other threads can copy a lock that one of them holds). The child
   gets fresh standard streams, default SIGINT/SIGTERM handlers and the launcher's environment, and ends
   with ``os._exit`` so that nothing of the parent's (atexit handlers, temporary folders) runs twice.
@@ -31,11 +31,15 @@ import threading
 import time
 import traceback
 from pathlib import Path
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 from mavlink_bridge.signals import PARENT_PID_ENV, PR_SET_NAME, prctl
 
-__all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "preload", "STDERR_TAIL_LINES"]
+__all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "fork_is_safe", "STDERR_TAIL_LINES", "Main"]
+
+# A subcommand's ``main(argv) -> exit code``: what a forked child runs (the caller passes it: this module
+# imports no process of its own, so that the launcher, which imports the processes, sits above it).
+Main = Callable[[list[str]], Any]
 
 STDERR_TAIL_LINES = 15
 _STOP_SIGNALS = (signal.SIGINT, signal.SIGTERM)
@@ -58,19 +62,10 @@ def resolve_spawn(mode: str) -> str:
     return mode
 
 
-def preload() -> None:
-    """Import what the children run, so that a forked child starts with it already loaded."""
-    import mavlink_bridge.companion  # noqa: F401
-    import mavlink_bridge.relay  # noqa: F401
-    import sitl.cli  # noqa: F401
-    import sitl.mavlink_server  # noqa: F401
-
-
 class ForkedProcess:
     """The part of :class:`subprocess.Popen` the launcher uses, for a child made by ``os.fork``."""
 
-    def __init__(self, argv: list[str], stderr_fd: int, env: Mapping[str, str]):
-        preload()
+    def __init__(self, argv: list[str], main: Main, stderr_fd: int, env: Mapping[str, str]):
         r, w = os.pipe()
         for stream in (sys.stdout, sys.stderr):
             try:
@@ -88,7 +83,7 @@ class ForkedProcess:
             pid = os.fork()
             if pid == 0:  # the child: never returns
                 os.close(r)
-                _child_main(argv, w, stderr_fd, env, held)
+                _child_main(argv, main, w, stderr_fd, env, held)
         finally:
             gc.unfreeze()  # here, in the launcher: its objects are collectable again
             signal.pthread_sigmask(signal.SIG_SETMASK, held)
@@ -128,7 +123,7 @@ class ForkedProcess:
         self.send_signal(signal.SIGKILL)
 
 
-def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[str, str],
+def _child_main(argv: list[str], main: Main, stdout_fd: int, stderr_fd: int, env: Mapping[str, str],
                 mask: Any = frozenset()) -> None:
     """In the forked child: standard streams, signals and environment of a fresh process, then the command.
 
@@ -152,7 +147,7 @@ def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[st
         prctl(PR_SET_NAME, f"aismc-{argv[0]}".encode()[:15])  # what ps, top and pgrep show
         os.environ.clear()
         os.environ.update(env)
-        result = _subcommand_main(argv[0])(argv[1:])
+        result = main(argv[1:])
         code = result if isinstance(result, int) else 0
     except SystemExit as exc:
         code = exc.code if isinstance(exc.code, int) else (0 if exc.code is None else 1)
@@ -169,29 +164,15 @@ def _child_main(argv: list[str], stdout_fd: int, stderr_fd: int, env: Mapping[st
             os._exit(code)
 
 
-def _subcommand_main(name: str) -> Any:
-    """The ``main(argv)`` of one ``aismc-sitl`` subcommand: its own parser only, not all of ``sitl.cli``'s."""
-    if name == "sim":
-        from sitl.mavlink_server import main
-    elif name == "companion":
-        from mavlink_bridge.companion import main
-    elif name == "relay":
-        from mavlink_bridge.relay import main
-    else:
-        from sitl.cli import main
-
-        return lambda rest: main([name, *rest])
-    return main
-
-
 class Child:
     """One child process: its stdout read line by line (JSON events), its stderr kept in a file.
 
-    ``argv`` is the command line of an ``exec`` child (``python -m sitl.cli SUBCOMMAND ...``); a ``fork``
-    child runs the same command, ``argv[3:]``, in the copy.
+    ``argv`` is the command line of an ``exec`` child (``python -m aismc_sitl.cli SUBCOMMAND ...``); a ``fork``
+    child runs the same command in the copy: ``main(argv[4:])``, ``main`` being that subcommand's.
     """
 
-    def __init__(self, name: str, argv: list[str], stderr_path: Path, env: Mapping[str, str], spawn: str = "exec"):
+    def __init__(self, name: str, argv: list[str], stderr_path: Path, env: Mapping[str, str], spawn: str = "exec",
+                 main: Main | None = None):
         self.name = name
         self.argv = argv
         self.stderr_path = stderr_path
@@ -199,7 +180,9 @@ class Child:
         self._stderr = open(stderr_path, "w")
         env = {**env, PARENT_PID_ENV: str(os.getpid())}
         if spawn == "fork":
-            self.proc: Any = ForkedProcess(argv[3:], self._stderr.fileno(), env)
+            if main is None:
+                raise ValueError(f"{name}: a forked child needs its subcommand's main")
+            self.proc: Any = ForkedProcess(argv[3:], main, self._stderr.fileno(), env)
         else:
             self.proc = subprocess.Popen(
                 argv, stdin=subprocess.DEVNULL, stdout=subprocess.PIPE, stderr=self._stderr, env=dict(env), text=False

@@ -16,10 +16,17 @@ from pathlib import Path
 from typing import Callable, Sequence
 
 from mavlink_bridge.signing import SigningError
+from sitl.errors import ScenarioError
+from sitl.scenario import parse_override
 
-from .compare import DEFAULT_CONTROLLERS
-from .errors import ScenarioError
-from .launcher import ChildFailed
+from .api import run_scenario
+from .companion import add_parser as add_companion
+from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii
+from .flight_model import add_parser as add_sim
+from .launcher import ChildFailed, recover
+from .plots import have_matplotlib
+from .relay import add_parser as add_relay
+from .sweep import add_parser as add_sweep
 
 __all__ = ["main"]
 
@@ -62,7 +69,6 @@ def _progress_factory(enabled: bool) -> Callable[[str, str], Callable[[float], N
 
 
 def _parse_overrides(items: Sequence[str] | None) -> dict:
-    from .scenario import parse_override
 
     out = {}
     for item in items or ():
@@ -103,7 +109,6 @@ def _transport_options(args: argparse.Namespace) -> dict:
 
 
 def cmd_run(args: argparse.Namespace) -> int:
-    from .runner import run_scenario
 
     out = Path(args.out) if args.out else Path("runs") / Path(args.scenario).stem
     result = run_scenario(
@@ -131,8 +136,6 @@ def cmd_run(args: argparse.Namespace) -> int:
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
-    from .compare import compare, format_details, format_table_ii
-    from .plots import have_matplotlib
 
     out = Path(args.out)
     results = compare(
@@ -158,7 +161,6 @@ def cmd_compare(args: argparse.Namespace) -> int:
 
 
 def cmd_merge(args: argparse.Namespace) -> int:
-    from .launcher import recover
 
     try:
         result = recover(args.out_dir, wait_s=args.wait)
@@ -206,10 +208,6 @@ def build_parser() -> argparse.ArgumentParser:
                    help="wall seconds to wait for children of the run still running")
     p.set_defaults(func=cmd_merge)
 
-    from mavlink_bridge.companion import add_parser as add_companion
-    from mavlink_bridge.relay import add_parser as add_relay
-    from .mavlink_server import add_parser as add_sim
-    from .sweep import add_parser as add_sweep
 
     add_sim(sub)
     add_companion(sub)

@@ -13,8 +13,11 @@ from typing import Any, Callable, Iterable, Sequence
 
 from controller.types import AXES
 
-from .runner import RunResult, run_scenario
-from .scenario import load_scenario
+from sitl.runner import RunResult
+
+from .api import run_scenario
+from .plots import have_matplotlib, plot_scenario
+from sitl.scenario import load_scenario
 
 __all__ = ["compare", "scenario_files", "format_table_ii", "format_details", "DEFAULT_CONTROLLERS"]
 
@@ -60,8 +63,6 @@ def compare(
         out = Path(out_dir)
         write_compare(out, results)
         if plots:
-            from .plots import plot_scenario, have_matplotlib
-
             if have_matplotlib():
                 for spec in specs:
                     plot_scenario([r for r in results if r.spec.name == spec.name], out / spec.name)

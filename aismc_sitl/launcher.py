@@ -20,7 +20,7 @@ every child and keep the logs, merged, then raise :class:`RunStopped` (a ``Keybo
 launcher takes them over for the run only where they are at their defaults, in the main thread (a caller
 with handlers of its own, such as a sweep worker, keeps them); a signal while a child is being started, or
 while the children are stopped and the logs merged, is noted and acted on after that, never mid-way. A
-child never outlives the launcher, even a killed one (:mod:`sitl.children`); if the launcher itself was
+child never outlives the launcher, even a killed one (:mod:`aismc_sitl.children`); if the launcher itself was
 killed, :func:`recover` (``aismc-sitl merge OUT_DIR``) merges what the children wrote. In
 lockstep on Linux both children are pinned to one CPU by default: the loop is strictly sequential, and a
 round trip within one core avoids cross-core wake-ups.
@@ -32,7 +32,7 @@ signed or replayed frames are refused (:mod:`mavlink_bridge.signing`); the key r
 their environment, never on a command line or in a log.
 
 Children start as forks of the launcher where that is safe (Linux, one thread), else as new Python
-processes (``spawn``, :mod:`sitl.children`); the runs are the same bit for bit, a fork just skips the
+processes (``spawn``, :mod:`aismc_sitl.children`); the runs are the same bit for bit, a fork just skips the
 ~0.3 s of imports per child.
 """
 
@@ -57,21 +57,27 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import yaml
 
-from mavlink_bridge.link import LinkSpec
+from mavlink_bridge.link import LinkSpec, link_to_dict
 from mavlink_bridge.signing import KEY_ENV, generate_key, key_hex, load_key
-from mavlink_bridge.wire import COMPANION_COMPONENT
-
-from .children import Child, resolve_spawn
-from .runner import (
+from mavlink_bridge.wire import COMPANION_COMPONENT, ms_to_s, sim_time_ms
+from sitl.runner import (
     CONTROL_COLUMNS,
     VEHICLE_COLUMNS,
     ExitStatus,
     RunResult,
     build_summary,
+    load_spec,
     read_timeseries,
+    reference_signal,
     save_spec,
 )
-from .spec import ScenarioSpec
+from sitl.spec import ScenarioSpec
+
+from .children import Child, resolve_spawn
+from .companion import main as companion_main
+from .flight_model import main as sim_main
+from .relay import load_link
+from .relay import main as relay_main
 
 __all__ = ["run_mavlink", "merge_logs", "recover", "link_observed", "ChildFailed", "RunStopped", "free_udp_port",
            "LauncherOptions"]
@@ -145,7 +151,7 @@ class LauncherOptions:
     stale_timeout_s: float = 0.1
     max_command_age_s: float = 0.5
     verbose: bool = False
-    spawn: str = "auto"  # how children start: fork | exec | auto (sitl.children)
+    spawn: str = "auto"  # how children start: fork | exec | auto (aismc_sitl.children)
     signing: bool = False  # MAVLink 2 signing between the children with a fresh per-run key
     signing_key_file: str | None = None  # ... or with this key (implies signing)
 
@@ -201,9 +207,9 @@ def run_mavlink(
         while port_b == port:
             port_b = free_udp_port()
         link_path = out / "link.yaml"
-        link_path.write_text("# The scenario's link, resolved (mavlink_bridge.relay.link_to_dict), for aismc-sitl relay\n"
+        link_path.write_text("# The scenario's link, resolved (aismc_sitl.relay.link_to_dict), for aismc-sitl relay\n"
                              + yaml.safe_dump({"link": _link_section(spec.link)}, sort_keys=False))
-        relay_argv = [sys.executable, "-m", "sitl.cli", "relay", "--a", f"udpin:127.0.0.1:{port}",
+        relay_argv = [sys.executable, "-m", "aismc_sitl.cli", "relay", "--a", f"udpin:127.0.0.1:{port}",
                       "--b", f"udpin:127.0.0.1:{port_b}", "--link", str(link_path), "--seed", str(spec.seed),
                       "--out", str(out)]
         comp_url = f"127.0.0.1:{port_b}"
@@ -212,12 +218,12 @@ def run_mavlink(
     allow = ["--allow", f"1:{COMPANION_COMPONENT}"]
     pin_args = ["--cpu", str(opts.cpu)] if pin else []
     sim_connect = f"udpout:{sim_url}" if relayed else f"udpin:{sim_url}"
-    sim_argv = [sys.executable, "-m", "sitl.cli", "sim", "--connect", sim_connect, "--clock", clock,
+    sim_argv = [sys.executable, "-m", "aismc_sitl.cli", "sim", "--connect", sim_connect, "--clock", clock,
                 "--speedup", repr(opts.speedup), "--lockstep-timeout", repr(opts.lockstep_timeout_s),
                 "--stale-policy", opts.stale_policy, "--stale-timeout", repr(opts.stale_timeout_s),
                 "--max-command-age", repr(opts.max_command_age_s),
                 "--wait-peer", repr(opts.ready_timeout_s), *allow, *common, *pin_args]
-    comp_argv = [sys.executable, "-m", "sitl.cli", "companion", "--connect", f"udpout:{comp_url}",
+    comp_argv = [sys.executable, "-m", "aismc_sitl.cli", "companion", "--connect", f"udpout:{comp_url}",
                  "--heartbeat-timeout", repr(opts.ready_timeout_s), *common, *pin_args]
     if opts.verbose:
         comp_argv.append("--verbose")
@@ -236,14 +242,14 @@ def run_mavlink(
             relay: Child | None = None
             if relay_argv is not None:
                 # First, and ready before the others start: a heartbeat sent to a relay not yet listening is lost.
-                relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn)
+                relay = Child("relay", relay_argv, out / "relay.stderr.log", env, spawn, relay_main)
                 children.append(relay)
                 _write_processes(out, children)
                 failure = _wait_ready([relay], opts.ready_timeout_s, stops)
             if failure is None and stops.signum is None:
-                sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn)
+                sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn, sim_main)
                 children.append(sim)
-                comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn)
+                comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn, companion_main)
                 children.append(comp)
                 _write_processes(out, children)
                 failure = _wait_ready([sim, comp], opts.ready_timeout_s, stops)
@@ -314,10 +320,9 @@ def _wait_ready(children: list[Child], timeout_s: float, stops: _StopRequest) ->
 
 
 def _link_section(link: LinkSpec) -> dict[str, Any]:
-    """``link`` as a scenario link section that the loader (``mavlink_bridge.relay.load_link``) reads back
-    to an equal LinkSpec: :func:`~mavlink_bridge.relay.link_to_dict`, minus what a section may not say
+    """``link`` as a scenario link section that the loader (``aismc_sitl.relay.load_link``) reads back
+    to an equal LinkSpec: :func:`~aismc_sitl.relay.link_to_dict`, minus what a section may not say
     (a preset label over complete directions, a per_message entry's serial line, which is the direction's)."""
-    from mavlink_bridge.relay import link_to_dict  # here: the relay module imports pymavlink
 
     section = link_to_dict(link)
     section.pop("preset", None)
@@ -448,12 +453,10 @@ def recover(out_dir: str | Path, wait_s: float = 10.0) -> RunResult:
     ``recovered: true`` and a ``failure`` saying why (an existing summary's ``failure`` is kept). Waits up
     to ``wait_s`` for children still running (the launcher's death reaches them as a SIGTERM); RuntimeError
     if one still is. FileNotFoundError if ``out_dir`` holds no run."""
-    from .runner import load_spec
 
     out = Path(out_dir)
     spec = load_spec(out / "scenario.pickle")
     if (out / "link.yaml").exists():  # through the relay: the pickle holds the flight model's ideal link
-        from mavlink_bridge.relay import load_link
 
         spec = dataclasses.replace(spec, link=load_link(out / "link.yaml"))
     procs = _read_json(out / "processes.json") or {}
@@ -541,9 +544,7 @@ def link_observed(vsum: Mapping[str, Any] | None, rsum: Mapping[str, Any] | None
 def _reference_at(spec: ScenarioSpec, t_s: np.ndarray) -> np.ndarray:
     """The scenario's reference angles (roll, pitch, yaw; rad) at each time, evaluated at the whole ms the
     ATTITUDE carries (the companion's sample time), as the companion's control stack evaluates them."""
-    from mavlink_bridge.wire import ms_to_s, sim_time_ms
 
-    from .runner import reference_signal
 
     signal_eval = reference_signal(spec).eval
     out = np.empty((len(t_s), 3))
@@ -559,7 +560,6 @@ def _relay_delivered(tlog: Path, t_s: np.ndarray) -> np.ndarray:
     ``relay.tlog`` holds every forwarded frame (8-byte time stamp + the MAVLink frame). NaN everywhere
     when the relay wrote no tlog. Frames still in flight in the relay when it was stopped count as lost.
     """
-    from mavlink_bridge.wire import sim_time_ms
 
     try:
         buf = tlog.read_bytes()

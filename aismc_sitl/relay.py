@@ -62,11 +62,14 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from pymavlink import mavutil
 
-from .endpoint import Endpoint, EndpointError, warn_if_exposed
-from .events import emit
-from .link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary
-from .signals import StopSignals, die_with_parent
-from .signing import add_key_argument, enable, load_key
+from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
+from mavlink_bridge.events import emit
+from mavlink_bridge.link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary, link_to_dict
+from mavlink_bridge.signals import StopSignals, die_with_parent
+from mavlink_bridge.signing import add_key_argument, enable, load_key
+from sitl.errors import ScenarioError
+from sitl.runner import derived_seeds
+from sitl.scenario import SCENARIO_KEYS, link_from_mapping, load_yaml
 
 __all__ = [
     "RelayOptions",
@@ -80,7 +83,6 @@ __all__ = [
     "SUMMARY_NAME",
     "TLOG_NAME",
     "load_link",
-    "link_to_dict",
     "run_relay",
     "add_parser",
     "main",
@@ -185,9 +187,6 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
     the scenario loader, so the rules and the messages are the scenario's. Raises :class:`RelayError`
     naming the value, the file and the key.
     """
-    from sitl.errors import ScenarioError
-    from sitl.scenario import SCENARIO_KEYS, load_yaml, scenario_from_mapping
-
     text = os.fspath(value)
     if text in PRESETS:
         return PRESETS[text]
@@ -204,30 +203,10 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
         raise RelayError(f"{text}: a scenario file with no link section; give a link section "
                          "({preset, both, up, down}) at the top level or under 'link:'")
     section = data["link"] if nested else data
-    # The loader builds a link section only as part of a scenario: the smallest valid one around it.
-    # (A public sitl.scenario function building a LinkSpec from a section would replace this.)
     try:
-        spec = scenario_from_mapping({"name": "relay", "controller": {"name": "aismc"}, "link": section},
-                                     text, path.parent)
+        return link_from_mapping(section, text, path="link" if nested else "")
     except ScenarioError as exc:
-        where = exc.path if nested else exc.path.removeprefix("link").lstrip(".")
-        raise RelayError(f"{text}: {where + ': ' if where else ''}{exc.problem}") from None
-    return spec.link
-
-
-def _plain(value: Any) -> Any:
-    if dataclasses.is_dataclass(value) and not isinstance(value, type):
-        return {f.name: _plain(getattr(value, f.name)) for f in dataclasses.fields(value)}
-    if isinstance(value, Mapping):
-        return {str(k): _plain(v) for k, v in value.items()}
-    if isinstance(value, (list, tuple)):
-        return [_plain(v) for v in value]
-    return value
-
-
-def link_to_dict(link: LinkSpec) -> dict[str, Any]:
-    """The LinkSpec as plain JSON data: field names as keys, as in a link section (every value is finite)."""
-    return _plain(link)
+        raise RelayError(str(exc)) from None
 
 
 # --------------------------------------------------------------------------------------------------
@@ -404,7 +383,6 @@ class _Relay:
     """One run: the two endpoints, the two directions and the loop."""
 
     def __init__(self, link: LinkSpec, options: RelayOptions):
-        from sitl.runner import derived_seeds  # the flight model's streams for the same seed
 
         self.link = link
         self.options = options
@@ -678,7 +656,7 @@ def cmd_relay(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m mavlink_bridge.relay --a URL --b URL --link PRESET_OR_FILE ...``: the subcommand on its own."""
+    """``python -m aismc_sitl.relay --a URL --b URL --link PRESET_OR_FILE ...``: the subcommand on its own."""
     parser = argparse.ArgumentParser(prog=_PROG, description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_arguments(parser)

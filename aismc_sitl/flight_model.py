@@ -77,8 +77,8 @@ emulated here, in **simulated** time, between the plant and the socket:
   logs exactly as without emulation (``delivered`` is 1 and the observed link delays 0 by construction).
 
 In ``realtime`` the server does not emulate the link (an event ``link_not_emulated`` and a warning say
-so if it is not ideal): the wall-time relay (:mod:`mavlink_bridge.relay`, ``aismc-sitl relay``) between
-the two processes does; :func:`sitl.launcher.run_mavlink` starts it.
+so if it is not ideal): the wall-time relay (:mod:`aismc_sitl.relay`, ``aismc-sitl relay``) between
+the two processes does; :func:`aismc_sitl.launcher.run_mavlink` starts it.
 
 Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
 received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
@@ -158,7 +158,7 @@ import numpy as np
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.relay import link_to_dict
+from mavlink_bridge.link import link_to_dict
 from mavlink_bridge.signals import die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
@@ -174,9 +174,10 @@ from mavlink_bridge.wire import (
     usec_to_s,
 )
 
-from .errors import ScenarioError
-from .runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
-from .spec import CLOCK_MODES, ScenarioSpec
+from sitl.errors import ScenarioError
+from sitl.scenario import parse_override
+from sitl.runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
     "ServerOptions",
@@ -1377,8 +1378,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     """``aismc-sitl sim``; the exit code. Stdout carries JSON lines only, one object each:
     ``{"event": "ready", "peer": ...}`` once, ``{"event": "progress", "t_s": .., "steps": ..}`` about once a
     wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
-    from .scenario import parse_override
-
     die_with_parent()
     try:
         if args.resolved_spec:
@@ -1420,7 +1419,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sitl.mavlink_server ARGS`` = ``aismc-sitl sim ARGS``."""
+    """``python -m aismc_sitl.flight_model ARGS`` = ``aismc-sitl sim ARGS``."""
     parser = argparse.ArgumentParser(
         prog="aismc-sitl sim", description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,

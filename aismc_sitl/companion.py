@@ -57,21 +57,22 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence, TextIO
+from typing import Any, Callable, Sequence, TextIO
 
 from pymavlink import mavutil
 
 from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
-from .endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
-from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
-from .events import emit
-from .signing import add_key_argument, load_key
-from .signals import StopSignals, die_with_parent
-
-if TYPE_CHECKING:
-    from sitl.spec import ScenarioSpec
+from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
+from mavlink_bridge.wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
+from mavlink_bridge.events import emit
+from mavlink_bridge.signing import add_key_argument, load_key
+from mavlink_bridge.signals import StopSignals, die_with_parent
+from sitl.errors import ScenarioError
+from sitl.runner import build_control_stack, load_spec, resolve_spec
+from sitl.scenario import default_vehicle_path, parse_override, scenario_from_mapping
+from sitl.spec import ScenarioSpec
 
 __all__ = [
     "CompanionOptions",
@@ -744,7 +745,6 @@ def run_companion(
     CompanionError
         ``options.cpu`` cannot be used (exit code 2).
     """
-    from sitl.runner import build_control_stack  # the flight-model package; only this entry point needs it
 
     if options.cpu is not None:
         _pin_cpu(options.cpu)
@@ -831,8 +831,6 @@ def add_parser(subparsers: Any) -> None:
 
 def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
     """The :class:`~sitl.spec.ScenarioSpec` the arguments name (raises ScenarioError / ValueError)."""
-    from sitl.runner import load_spec, resolve_spec
-    from sitl.scenario import default_vehicle_path, parse_override, scenario_from_mapping
 
     if args.resolved_spec:
         given = [name for name, val in (("SCENARIO", args.scenario), ("--controller", args.controller),
@@ -849,7 +847,6 @@ def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
 
 
 def cmd_companion(args: argparse.Namespace) -> int:
-    from sitl.errors import ScenarioError
 
     die_with_parent()
 
@@ -888,7 +885,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m mavlink_bridge.companion --connect URL [SCENARIO] ...``: the subcommand on its own."""
+    """``python -m aismc_sitl.companion --connect URL [SCENARIO] ...``: the subcommand on its own."""
     parser = argparse.ArgumentParser(prog=_PROG, description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_arguments(parser)

@@ -26,7 +26,7 @@ Out (:func:`run_sweep`, in ``OUT``):
   controller's name becomes ``-`` in the file name.
 
 Parallelism: by default a :class:`concurrent.futures.ProcessPoolExecutor` (``fork`` context where that is
-safe, else ``spawn``; the SITL children of a point are forks of its worker, :mod:`sitl.children`) over the
+safe, else ``spawn``; the SITL children of a point are forks of its worker, :mod:`aismc_sitl.children`) over the
 local cores, at most ``workers`` points in flight, each in a numbered slot; with ``transport="mavlink"``
 slot ``i`` pins both processes of its SITL loop to the i-th usable CPU (modulo their count), so parallel
 lockstep loops do not share a core. With ``scheduler="tcp://HOST:PORT"`` the same :func:`run_point` calls
@@ -73,7 +73,13 @@ import yaml
 
 from controller.types import AXES
 
-from .errors import ScenarioError
+from sitl.errors import ScenarioError
+from sitl.runner import ExitStatus
+from sitl.scenario import load_scenario, load_yaml, parse_override
+
+from .api import run_scenario
+from .children import fork_is_safe
+from .launcher import ChildFailed, LauncherOptions
 
 __all__ = [
     "SweepSpec",
@@ -264,7 +270,6 @@ def expand(spec: SweepSpec, out_dir: str | Path | None = None) -> list[Point]:
     raises :class:`~sitl.errors.ScenarioError` if that fails. Per-point overrides are not validated here:
     a point whose overrides are invalid is recorded ``crashed`` when it runs.
     """
-    from .scenario import load_scenario
 
     scenario = str(Path(spec.scenario).resolve())
     base = load_scenario(scenario, spec.base_overrides() or None)
@@ -304,13 +309,11 @@ _BUSY = False  # a local worker is running a point (read by the SIGTERM handler)
 
 def _worker_init() -> None:
     """Pool worker initializer: SIGTERM during a point unwinds it (its SITL children are stopped), and
-    what a point's children run is imported once here, so that they start as cheap forks of the worker
-    (:mod:`sitl.children`) instead of each importing numpy and pymavlink again."""
+    what a point's children run is imported with this module (the launcher imports the processes), so
+    that they start as cheap forks of the worker (:mod:`aismc_sitl.children`) instead of each importing
+    numpy and pymavlink again."""
     signal.signal(signal.SIGTERM, _on_sigterm)
     signal.signal(signal.SIGINT, signal.SIG_IGN)  # Ctrl-C is the parent's to handle
-    from .children import preload
-
-    preload()
 
 
 def _on_sigterm(signum: int, frame: Any) -> None:
@@ -321,7 +324,6 @@ def _on_sigterm(signum: int, frame: Any) -> None:
 
 def _yaml_text(value: Any) -> str:
     """``value`` as ``--set`` parses it back (YAML, one line); checked to read back equal."""
-    from .scenario import parse_override
 
     text = yaml.safe_dump(value, default_flow_style=True, width=10**9, allow_unicode=True).strip()
     if text.endswith("\n..."):
@@ -454,8 +456,6 @@ def run_point(point: Point) -> dict[str, Any]:
     ``status`` ``crashed`` (``reason``: ``bad input: ...``, ``child process failed: ...``, or the exception)
     or ``timeout``; the traceback is kept in ``<out_dir>/error.txt``."""
     global _BUSY
-    from .launcher import ChildFailed, LauncherOptions
-    from .runner import ExitStatus, run_scenario
 
     wall0 = time.perf_counter()
     row: dict[str, Any] = {}
@@ -725,12 +725,9 @@ def _deadline(f: _Flight) -> float:
 
 
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
-    """Workers forked from this process where that is safe (:func:`sitl.children.fork_is_safe`: they start
+    """Workers forked from this process where that is safe (:func:`aismc_sitl.children.fork_is_safe`: they start
     in milliseconds with everything imported), else spawned (a fresh interpreter each)."""
-    from .children import fork_is_safe, preload
-
     if fork_is_safe():
-        preload()
         context = multiprocessing.get_context("fork")
     else:
         context = multiprocessing.get_context("spawn")
@@ -1081,7 +1078,6 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
     ``latency_ms`` and ``loss`` are the command line's shorthands and come first. ``replace`` sets fields
     of the result (the command line's options win over the file). Errors name the file and the key.
     """
-    from .scenario import load_yaml
 
     source = os.fspath(path)
     data = load_yaml(path, source)
@@ -1223,7 +1219,6 @@ def _split_values(raw: str) -> list[str]:
 
 def parse_axis(text: str) -> tuple[str, tuple[Any, ...]]:
     """``--axis PATH=V1,V2,...`` -> ``(PATH, (V1, V2, ...))``, each value parsed as YAML like ``--set``."""
-    from .scenario import parse_override
 
     path, sep, raw = text.partition("=")
     items = _split_values(raw) if sep else []
@@ -1234,7 +1229,6 @@ def parse_axis(text: str) -> tuple[str, tuple[Any, ...]]:
 
 def spec_from_args(args: Any) -> SweepSpec:
     """The :class:`SweepSpec` of ``aismc-sitl sweep`` arguments (a sweep file, then the options over it)."""
-    from .scenario import parse_override
 
     def arg(name: str) -> Any:
         return getattr(args, name, None)  # options not given are absent (argparse.SUPPRESS)
@@ -1298,7 +1292,7 @@ def add_parser(subparsers: Any) -> None:
 
 def cmd_sweep(args: Any) -> int:
     """``aismc-sitl sweep``: exit 0 when every point completed or diverged (a result), 1 when a point
-    crashed or timed out, 2 on bad input (ScenarioError, handled by :func:`sitl.cli.main`)."""
+    crashed or timed out, 2 on bad input (ScenarioError, handled by :func:`aismc_sitl.cli.main`)."""
     spec = spec_from_args(args)
     out_arg, workers, scheduler = (getattr(args, k, None) for k in ("out", "workers", "scheduler"))
     out = Path(out_arg) if out_arg else Path("runs") / f"sweep-{Path(spec.scenario).stem}"
