@@ -20,7 +20,7 @@ from typing import Any
 
 import numpy as np
 
-from sitl import run_scenario
+from aismc_sitl import run_scenario
 
 REPO = Path(__file__).resolve().parents[2]
 AXES = ("roll", "pitch", "yaw")
