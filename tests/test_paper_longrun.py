@@ -15,8 +15,6 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl import ExitStatus
-
 TOOL = Path(__file__).resolve().parents[1] / "docs" / "tools" / "paper_longrun.py"
 _spec = importlib.util.spec_from_file_location("paper_longrun", TOOL)
 longrun = importlib.util.module_from_spec(_spec)
@@ -76,7 +74,7 @@ def test_saturation_begins_in_the_documented_windows_at_100hz():
     and pitch from 85 s (+-10 s here); yaw then 100 % of 150-300 s; still no loss of tracking by the
     1 s RMS > 0.1 rad rule, while the roll torque chatters above 1 N m RMS (1.52 measured)."""
     r = run("s1", 100.0, 0.0, 300.0)
-    assert r.status is ExitStatus.COMPLETED
+    assert not r.summary["diverged"]
     assert 45.0 <= longrun.saturation_onset(r, "yaw") <= 65.0
     assert 75.0 <= longrun.saturation_onset(r, "roll") <= 95.0
     t = r.data["t"]

@@ -21,6 +21,7 @@ from typing import Any
 import numpy as np
 
 from aismc_sitl import run_scenario
+from controller import aismc
 
 REPO = Path(__file__).resolve().parents[2]
 AXES = ("roll", "pitch", "yaw")
@@ -163,9 +164,13 @@ def _fmt(x: float | None, spec: str = ".0f") -> str:
 
 
 def longrun_tables(cases: list[str], rates: list[float], noises: list[float], duration_s: float) -> None:
-    print("| case | rate (Hz) | angle noise (rad) | status / passed | Theta3 roll at 30 / 75 / 150 / end s "
-          "| tau of G roll / pitch / yaw (s, fit window, R^2) | first sat. r/p/y (s) | sustained sat. from r/p/y (s) "
-          "| sat. fraction yaw per window | tracking lost r/p/y (s) | chattering rms_hf roll (N m) |")
+    """The table of docs/reproduction.md ("Long runs of the paper preset"), then one command per row."""
+    windows = [(lo, min(hi, duration_s)) for lo, hi in REPORT_WINDOWS if lo < duration_s]
+    print("| case | rate (Hz) | angle noise (rad) | verdict | Theta_hat3 roll at 30 / 75 / 150 / "
+          f"{duration_s:g} s | tau of G roll / pitch / yaw (s) [fit window s, R^2 if < 0.999] "
+          "| first saturation roll / pitch / yaw (s) | sustained saturation from r / p / y (s) "
+          f"| yaw saturated: {' / '.join(f'{lo:g}-{hi:g}' for lo, hi in windows)} s "
+          f"| tracking lost r / p / y (s) | roll RMS above 10 Hz, {duration_s:g} s (N m) |")
     print("|---|---|---|---|---|---|---|---|---|---|---|")
     commands = []
     for case in cases:
@@ -176,20 +181,20 @@ def longrun_tables(cases: list[str], rates: list[float], noises: list[float], du
                 fits = []
                 for ax in AXES:
                     f = growth_fit(r, ax, 30.0)
-                    fits.append("-" if f is None else f"{f[0]:.1f} ({f[2]:.0f}-{f[3]:.0f}, {f[1]:.3f})")
+                    if f is None:
+                        fits.append("-")
+                    else:
+                        r2 = f", {f[1]:.3f}" if f[1] < 0.999 else ""
+                        fits.append(f"{f[0]:.1f} [{f[2]:.0f}-{f[3]:.0f}{r2}]")
                 first = " / ".join(_fmt(first_saturation(r, ax), ".1f") for ax in AXES)
                 onset = " / ".join(_fmt(saturation_onset(r, ax)) for ax in AXES)
                 t = r.data["t"]
-                fr = []
-                for lo, hi in REPORT_WINDOWS:
-                    m = (t >= lo) & (t < hi)
-                    if m.any():
-                        fr.append(f"{lo:.0f}-{hi:.0f}: {100 * r.data['sat_yaw'][m].mean():.0f} %")
+                fr = [f"{100 * r.data['sat_yaw'][(t >= lo) & (t < hi)].mean():.0f}" for lo, hi in windows]
                 lost = " / ".join(_fmt(tracking_lost(r, ax)) for ax in AXES)
                 ch = r.summary["axes"]["roll"]["chattering"]["rms_hf"]
-                st = f"{r.summary['status']} / {r.summary['passed']}"
-                print(f"| {case} | {rate:g} | {noise:g} | {st} | {th3} | {'; '.join(fits)} | {first} | {onset} "
-                      f"| {', '.join(fr)} | {lost} | {ch:.3f} |")
+                verdict = f"{r.summary['status']}, {'passed' if r.summary['passed'] else 'failed'}"
+                print(f"| {case} | {rate:g} | {noise:g} | {verdict} | {th3} | {' / '.join(fits)} | {first} | {onset} "
+                      f"| {' / '.join(fr)} % | {lost} | {ch:.3f} |")
                 commands.append(command(case, rate, noise, duration_s))
     print()
     print("Commands (one per row):")
@@ -236,8 +241,6 @@ def antiwindup_table(duration_s: float = 30.0) -> None:
     when the mixer saturates an axis. Switching it off here replaces AISMC.applied by a no-op in this
     process only (the controller code is unchanged).
     """
-    from controller import aismc
-
     print("| case | anti-windup | status | yaw saturated | RMS u roll / pitch / yaw (N m) | RMS error r/p/y (mrad) |")
     print("|---|---|---|---|---|---|")
     original = aismc.AISMC.applied
@@ -255,7 +258,7 @@ def antiwindup_table(duration_s: float = 30.0) -> None:
                   f"{100 * r.summary['saturated_fraction']['yaw']:.1f} % | {u} | {e} |")
 
 
-def filter_map(rates: list[float], j_kg_m2: float = 0.1065, a: float = 105.0, eps: float = 0.5) -> None:
+def filter_map(rates: list[float], j_kg_m2: float = 0.1065, a: float = 105.0) -> None:
     """The u filter's pole, exact and forward Euler; the sign relay's cycle; the boundary-layer pole limit."""
     print("| rate (Hz) | a dt | exact pole exp(-a dt) | Euler pole 1 - a dt | relay cycle u, exact (N m per unit G) "
           "| relay cycle u, Euler | G/eps limit (pole = -1), exact | Euler |")
