@@ -109,3 +109,12 @@ def test_angle_noise_drives_linear_growth_independent_of_the_rate():
     slow = run("s1", 100.0, 2e-3, 30.0)
     assert 0.18 < at(fast, "theta3_roll", 30.0) < 0.36
     assert at(slow, "theta3_roll", 30.0) > 1.5 * at(fast, "theta3_roll", 30.0)
+
+
+@pytest.mark.slow
+def test_theta0_does_not_approach_the_inertia():
+    """Theta_hat0 is documented as an adaptive gain on beta, not an inertia estimate: on roll it is 0.0006
+    after 30 s of scenario 1 (Jx = 0.1065 kg m^2) and -0.097 after 300 s of scenario 2."""
+    jx = run("s1", 100.0, 0.0, 30.0).spec.vehicle.jx_kg_m2
+    assert at(run("s1", 100.0, 0.0, 30.0), "theta0_roll", 30.0) < 0.05 * jx
+    assert at(run("s2", 100.0, 0.0, 300.0), "theta0_roll", 300.0) < 0.0
