@@ -4,6 +4,7 @@ Usage: python docs/tools/paper_longrun.py [--duration 300] [--rates 100 1000] [-
        python docs/tools/paper_longrun.py --theta0      # what Theta_hat_0 converges to, vs the inertia
        python docs/tools/paper_longrun.py --antiwindup  # Table II figures with and without anti-windup
        python docs/tools/paper_longrun.py --map         # the discrete-time u filter and sign relay
+       python docs/tools/paper_longrun.py --plot runs/longrun.png   # G(t) and saturation, scenario 1 (needs matplotlib)
 
 Prints the Markdown tables of docs/reproduction.md ("Long runs of the paper preset"). Every run is in
 process (the same loop as `aismc-sitl run --transport inprocess`), the physics step is min(0.01 s, the
@@ -275,6 +276,41 @@ def filter_map(rates: list[float], j_kg_m2: float = 0.1065, a: float = 105.0) ->
               f"{lim_exact:.1f} | {lim_euler:.1f} |")
 
 
+def plot_growth(path: str, duration_s: float) -> None:
+    """Scenario 1: ln G on roll and yaw with the fitted exponentials, and the yaw saturated fraction per
+    5 s window, at 100 Hz and 1 kHz, clean and with 2e-3 rad angle noise. Written to ``path`` (PNG)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, (ax_g, ax_s) = plt.subplots(2, 1, figsize=(9, 7), sharex=True)
+    for rate, noise, style in ((100.0, 0.0, "C0"), (100.0, 2e-3, "C1"), (1000.0, 0.0, "C2"), (1000.0, 2e-3, "C3")):
+        r = run_case("s1", rate, noise, duration_s)
+        t = r.data["t"]
+        label = f"{rate:g} Hz, noise {noise:g} rad"
+        for axis, ls in (("roll", "-"), ("yaw", ":")):
+            ax_g.semilogy(t, switching_gain(r, axis), style, ls=ls, lw=1, label=f"{label}, {axis}")
+        f = growth_fit(r, "roll", 30.0)
+        if f is not None:
+            tau, _, t0, t1 = f
+            m = (t >= t0) & (t <= t1)
+            g0 = switching_gain(r, "roll")[m][0]
+            ax_g.semilogy(t[m], g0 * np.exp((t[m] - t0) / tau), "k--", lw=0.8)
+        starts, frac = window_fractions(t, r.data["sat_yaw"])
+        ax_s.step(starts, 100 * frac, style, where="post", label=label)
+    ax_g.set_ylabel("switching gain G (N m/s)")
+    ax_g.set_title("AISMC paper preset, scenario 1: G = K + Theta1 + Theta2 + a (Theta3 + Theta4); dashed: fit on roll")
+    ax_g.legend(fontsize=7, ncol=2)
+    ax_s.set_ylabel("yaw saturated per 5 s window (%)")
+    ax_s.set_xlabel("t (s)")
+    ax_s.legend(fontsize=7)
+    fig.tight_layout()
+    Path(path).parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+    print(f"wrote {path}")
+
+
 def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--cases", nargs="+", default=list(CASES), choices=list(CASES))
@@ -285,8 +321,11 @@ def main() -> None:
     parser.add_argument("--antiwindup", action="store_true", help="print the anti-windup table instead")
     parser.add_argument("--map", action="store_true", help="print the discrete-time filter and relay figures instead")
     parser.add_argument("--relay", action="store_true", help="print measured vs predicted relay growth instead")
+    parser.add_argument("--plot", metavar="PNG", help="draw G(t) and the yaw saturation of scenario 1 instead")
     args = parser.parse_args()
-    if args.theta0:
+    if args.plot:
+        plot_growth(args.plot, args.duration)
+    elif args.theta0:
         theta0_table(args.duration)
     elif args.antiwindup:
         antiwindup_table()
