@@ -9,6 +9,7 @@ beside each; if one fails, the behaviour changed and the docs must change with i
 from __future__ import annotations
 
 import importlib.util
+import math
 from functools import lru_cache
 from pathlib import Path
 
@@ -62,7 +63,7 @@ def test_growth_is_about_seven_times_slower_at_1khz():
     tau_fast = longrun.growth_fit(fast, "roll", 30.0)[0]
     tau_slow = longrun.growth_fit(slow, "roll", 30.0)[0]
     assert 80.0 < tau_fast < 130.0, tau_fast
-    assert tau_fast > 5.0 * tau_slow
+    assert 5.0 * tau_slow < tau_fast < 10.0 * tau_slow
     assert 0.9 < tau_fast / longrun.relay_prediction(fast, "roll")[1] < 1.2
     assert not any(fast.data[f"sat_{ax}"].any() for ax in longrun.AXES)
     assert at(fast, "theta3_roll", 150.0) < 0.1  # 0.056 measured; 1.49 at 100 Hz
@@ -101,13 +102,19 @@ def test_rotor2_fault_loses_yaw_after_about_a_minute():
     assert all(longrun.tracking_lost(fast, ax) is None for ax in longrun.AXES)
 
 
-def test_angle_noise_drives_linear_growth_independent_of_the_rate():
-    """2e-3 rad angle noise reaches sigma as (c lambda1 + lambda2) n, mean |sigma| = 0.80 rad/s^2, so Theta3
-    grows by gamma3 a 0.80 = 0.0084 /s at any rate: 0.275 at 30 s at 1 kHz (0.18-0.36 here); at 100 Hz
-    the relay adds its own growth on top (0.64 at 30 s)."""
-    fast = run("s1", 1000.0, 2e-3, 30.0)
-    slow = run("s1", 100.0, 2e-3, 30.0)
-    assert 0.18 < at(fast, "theta3_roll", 30.0) < 0.36
+def test_angle_noise_drives_the_predicted_linear_growth():
+    """Angle noise n reaches sigma as (c lambda1 + lambda2) n, mean |sigma| = (c lambda1 + lambda2) n
+    sqrt(2 / pi) = 0.80 rad/s^2 for n = 2e-3 rad, so Theta3 grows by gamma3 a 0.80 = 0.0084 /s whatever the
+    rate: 0.275 at 30 s at 1 kHz against 0.253 predicted (x0.8..x1.3 here); at 100 Hz the relay adds its
+    own growth on top (0.64 at 30 s)."""
+    noise = 2e-3
+    fast = run("s1", 1000.0, noise, 30.0)
+    slow = run("s1", 100.0, noise, 30.0)
+    g = fast.spec.controller.gains
+    a = g["lambda1"][0] + g["c"][0]
+    mean_abs_sigma = (g["c"][0] * g["lambda1"][0] + g["lambda2"][0]) * noise * math.sqrt(2.0 / math.pi)
+    predicted = g["gamma"][3] * a * mean_abs_sigma * 30.0
+    assert 0.8 * predicted < at(fast, "theta3_roll", 30.0) < 1.3 * predicted
     assert at(slow, "theta3_roll", 30.0) > 1.5 * at(fast, "theta3_roll", 30.0)
 
 
