@@ -177,6 +177,7 @@ from mavlink_bridge.wire import (
 from sitl.errors import ScenarioError
 from sitl.scenario import parse_override
 from sitl.runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
@@ -201,7 +202,6 @@ __all__ = [
     "main",
 ]
 
-STALE_POLICIES = ("hold", "hover", "cut")
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
@@ -243,19 +243,6 @@ _HEARTBEAT_INTERVAL_S = 1.0
 _MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 
 
-class StaleState(enum.IntEnum):
-    """Per-step command state; the value is the ``stale_state`` column code."""
-
-    FRESH = 0
-    HOLD = 1
-    HOVER = 2
-    CUT = 3
-    WAITING = 4
-
-
-_POLICY_STATE = {"hold": StaleState.HOLD, "hover": StaleState.HOVER, "cut": StaleState.CUT}
-
-
 class ServerStatus(enum.Enum):
     """How a served run ended; the value is a sentence for people."""
 
@@ -288,15 +275,20 @@ class ServerOptions:
     attitude_rate_hz: float | None = None
     rotor_group: int = DEFAULT_ROTOR_GROUP
     lockstep_timeout_s: float = 1.0
-    stale_policy: str = "hover"
-    stale_timeout_s: float = 0.1
-    max_command_age_s: float = 0.5  # sim s; refuse older answers (math.inf: no limit)
-    hover_decay_s: float = 0.5
+    stale_policy: str = CommandPolicy.stale_policy
+    stale_timeout_s: float = CommandPolicy.stale_timeout_s
+    max_command_age_s: float = CommandPolicy.max_command_age_s  # sim s; refuse older answers (math.inf: no limit)
+    hover_decay_s: float = CommandPolicy.hover_decay_s
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
     allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
+
+    @property
+    def policy(self) -> CommandPolicy:
+        """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
+        return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
 
     def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
         """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
@@ -373,15 +365,12 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
             f"attitude_rate_hz: expected a rate in (0, {MAX_ATTITUDE_RATE_HZ:g}] Hz (ATTITUDE.time_boot_ms has "
             f"1 ms resolution), got {rate!r}"
         )
-    if o.stale_policy not in STALE_POLICIES:
-        raise ValueError(f"stale_policy: expected one of {', '.join(STALE_POLICIES)}, got {o.stale_policy!r}")
+    o.policy.check()
     for name in ("speedup", "lockstep_timeout_s"):
         v = getattr(o, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"{name}: expected a finite positive number, got {v!r}")
-    if not (o.max_command_age_s > 0.0):  # NaN too
-        raise ValueError(f"max_command_age_s: expected a number > 0 (inf: no limit), got {o.max_command_age_s!r}")
-    for name in ("stale_timeout_s", "hover_decay_s", "wait_peer_s"):
+    for name in ("wait_peer_s",):
         v = getattr(o, name)
         if not (math.isfinite(v) and v >= 0.0):
             raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -597,7 +586,7 @@ class _Server:
         self.status = ServerStatus.COMPLETED
         self.message = ""
         self.signal: int | None = None
-        self.state_steps = [0] * len(StaleState)
+        self.hold = CommandHold(options.policy, self.rate_hz, self.hover_rpm, self.rpm_lo)  # the stale policy
         self.lockstep_timeouts = 0
         self.lockstep_resumes = 0
         self.free_steps = 0
@@ -659,7 +648,7 @@ class _Server:
         usec = m.time_usec
         j = self.step_k if current else self._sample_of(usec)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and self.step_k * self.period_s - sample_t > self.o.max_command_age_s + 1e-9:
+        if not current and too_old(self.step_k * self.period_s, sample_t, self.o.max_command_age_s):
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
                                     f"(max_command_age_s {self.o.max_command_age_s:g})")
             return
@@ -844,8 +833,6 @@ class _Server:
         rows_extend = self.rows.extend
         monotonic = time.monotonic
         cpu_yield = getattr(os, "sched_yield", lambda: None)
-        exp = math.exp
-        isfinite = math.isfinite
         period = self.period_s
         n_steps = self.n_steps
         limit = self.spec.divergence_limit_rad
@@ -854,14 +841,9 @@ class _Server:
         realtime = clock == "realtime"
         pace = period / o.speedup
         timeout_s = o.lockstep_timeout_s
-        stale_limit = int(math.floor(o.stale_timeout_s * self.rate_hz + 1e-9))  # steps a command stays fresh
-        policy_state = _POLICY_STATE[o.stale_policy]
-        decay_s = o.hover_decay_s
-        hover = self.hover_rpm
-        hover4 = (hover, hover, hover, hover)
-        cut4 = (self.rpm_lo,) * 4
+        hold = self.hold
+        select = hold.select
         steps_per_s = max(1, int(round(self.rate_hz)))
-        state_steps = self.state_steps
         tclock = self.tlog_clock
         tclock.wall = realtime
         lateness_append = self.lateness_s.append
@@ -886,9 +868,6 @@ class _Server:
             src_system, src_component = mav.srcSystem, mav.srcComponent
         delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
 
-        state = StaleState.WAITING
-        arrival_k = -1  # step at which the newest accepted command was first available
-        stale_since = 0.0
         free = False  # lockstep only: True after a timeout, until the peer answers again
         timeout_k = 0
 
@@ -1006,31 +985,13 @@ class _Server:
             # -- choose the rotor speeds (stale policy)
             if self.cmd_new:
                 self.cmd_new = False
-                arrival_k = k
+                hold.arrived(k, self.cmd_rpm)  # type: ignore[arg-type]
                 self.cmd_applied += 1
-            if arrival_k < 0:
-                new_state = StaleState.WAITING
-                rpm = hover4
-            elif k - arrival_k <= stale_limit:
-                new_state = StaleState.FRESH
-                rpm = self.cmd_rpm
-            else:
-                new_state = policy_state
-                if state is StaleState.FRESH:
-                    stale_since = t
-                if new_state is StaleState.HOLD:
-                    rpm = self.cmd_rpm
-                elif new_state is StaleState.CUT:
-                    rpm = cut4
-                else:
-                    c = self.cmd_rpm
-                    f = exp(-(t - stale_since) / decay_s) if decay_s > 0.0 else 0.0
-                    rpm = (hover + (c[0] - hover) * f, hover + (c[1] - hover) * f,
-                           hover + (c[2] - hover) * f, hover + (c[3] - hover) * f)
+            state = hold.state
+            rpm = select(k, t)
+            new_state = hold.state
             if new_state is not state:
-                self._transition(t, state, new_state, arrival_k)
-                state = new_state
-            state_steps[new_state] += 1
+                self._transition(t, state, new_state, hold.arrival_k)
             j = self.cmd_sample  # age: a whole number of periods when the command answers one of our samples
             rows_extend((t, *x, *rpm_now, self.cmd_time_s, (k - j) * period if j >= 0 else t - self.cmd_sample_t,
                          float(new_state), delivered, roll, pitch, yaw, p, q, r))
@@ -1038,8 +999,7 @@ class _Server:
             advance(period, rpm)
             self.steps_done = k + 1
             x = plant.state
-            if not (abs(x.roll) < limit and abs(x.pitch) < limit and isfinite(x[2]) and isfinite(x[3])
-                    and isfinite(x[4]) and isfinite(x[5])):
+            if not within_limits(*x, limit):
                 self.status = ServerStatus.DIVERGED
                 t_end = (k + 1) * period
                 self.message = f"diverged at t={t_end:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
@@ -1130,7 +1090,7 @@ class _Server:
                 "free_steps": self.free_steps,
             },
             "realtime": self._lateness_stats(),
-            "stale_time_s": {s.name.lower(): self.state_steps[s] * self.period_s for s in StaleState},
+            "stale_time_s": {s.name.lower(): self.hold.state_steps[s] * self.period_s for s in StaleState},
             "stale_state_codes": {s.name.lower(): int(s) for s in StaleState},
             "link": self._link_summary(status != "running"),
             "endpoint": {

@@ -59,16 +59,18 @@ import yaml
 
 from mavlink_bridge.link import LinkSpec, link_to_dict
 from mavlink_bridge.signing import KEY_ENV, generate_key, key_hex, load_key
-from mavlink_bridge.wire import COMPANION_COMPONENT, ms_to_s, sim_time_ms
+from mavlink_bridge.wire import COMPANION_COMPONENT, sim_time_ms
 from sitl.runner import (
     CONTROL_COLUMNS,
     VEHICLE_COLUMNS,
     ExitStatus,
     RunResult,
+    LINK_COLUMNS,
     build_summary,
+    fill_for_metrics,
     load_spec,
     read_timeseries,
-    reference_signal,
+    reference_at,
     save_spec,
 )
 from sitl.spec import ScenarioSpec
@@ -396,7 +398,7 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
     else:
         n = len(vehicle["t"])
         tel = [] if companion is None else [c for c in companion if c not in ("t",) + CONTROL_COLUMNS and not c.startswith("w_cmd")]
-        columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tuple(tel) + ("cmd_age_s", "stale_state", "delivered")
+        columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tuple(tel) + LINK_COLUMNS
         data = {c: vehicle[c] for c in VEHICLE_COLUMNS}
         idx = np.full(n, -1)
         if companion is not None and len(companion["t"]):
@@ -412,10 +414,10 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
             if companion is not None and c in companion:
                 col[have] = companion[c][idx[have]]
             data[c] = col
-        refs = _reference_at(spec, vehicle["t"])
+        refs = reference_at(spec, vehicle["t"])
         for i, c in enumerate(("roll_ref", "pitch_ref", "yaw_ref")):
             data[c] = refs[:, i]
-        for c in ("cmd_age_s", "stale_state", "delivered"):
+        for c in LINK_COLUMNS:
             data[c] = vehicle.get(c, np.full(n, math.nan))
         if rsum is not None:  # through the relay: the flight model's link was ideal; the relay's tlog knows
             data["delivered"] = _relay_delivered(out / "relay.tlog", vehicle["t"])
@@ -429,7 +431,7 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
                    f"t={float(vsum.get('simulated_s') or 0.0):.3f} s ({vsum.get('steps')} steps), says it was still running")
     failure = extra.pop("failure", None)
     summary_data = {k: v for k, v in data.items() if k in columns}
-    summary = build_summary(spec, _fill_for_metrics(summary_data), status, message, transport="mavlink", **extra)
+    summary = build_summary(spec, fill_for_metrics(summary_data), status, message, transport="mavlink", **extra)
     summary["link"] = {"vehicle": vsum, "companion": csum}
     if rsum is not None:
         summary["link"]["relay"] = rsum
@@ -541,19 +543,6 @@ def link_observed(vsum: Mapping[str, Any] | None, rsum: Mapping[str, Any] | None
     return out
 
 
-def _reference_at(spec: ScenarioSpec, t_s: np.ndarray) -> np.ndarray:
-    """The scenario's reference angles (roll, pitch, yaw; rad) at each time, evaluated at the whole ms the
-    ATTITUDE carries (the companion's sample time), as the companion's control stack evaluates them."""
-
-
-    signal_eval = reference_signal(spec).eval
-    out = np.empty((len(t_s), 3))
-    for i, t in enumerate(t_s.tolist()):
-        ref = signal_eval(ms_to_s(sim_time_ms(t)))
-        out[i] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle)
-    return out
-
-
 def _relay_delivered(tlog: Path, t_s: np.ndarray) -> np.ndarray:
     """Per step: 1 if the relay forwarded that step's ATTITUDE (by ``time_boot_ms``) to the companion, else 0.
 
@@ -581,23 +570,6 @@ def _relay_delivered(tlog: Path, t_s: np.ndarray) -> np.ndarray:
             ms.add(int.from_bytes(payload, "little"))
         i = frame + 10 + length + 2 + (13 if buf[frame + 2] & 1 else 0)  # + signature when signed
     return np.array([1.0 if sim_time_ms(t) in ms else 0.0 for t in t_s])
-
-
-def _fill_for_metrics(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
-    """Forward-fill NaN controller columns (the command in effect is the last one applied)."""
-    out = dict(data)
-    for c in CONTROL_COLUMNS:
-        col = out.get(c)
-        if col is None or not np.isnan(col).any():
-            continue
-        col = col.copy()
-        mask = np.isnan(col)
-        idx = np.where(~mask, np.arange(len(col)), 0)
-        np.maximum.accumulate(idx, out=idx)
-        col = col[idx]
-        col[np.isnan(col)] = 0.0
-        out[c] = col
-    return out
 
 
 def _status_from(vsum: dict | None) -> ExitStatus:

@@ -43,7 +43,6 @@ link's configured-against-observed summary; per side the endpoint and garbage co
 from __future__ import annotations
 
 import argparse
-import dataclasses
 import enum
 import importlib
 import json

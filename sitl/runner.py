@@ -16,14 +16,30 @@ from pathlib import Path
 from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
+from pymavlink.dialects.v20 import common
 
 from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, Constant, Sum
 from controller.registry import make_controller
 from controller.stack import ControlStack
 from controller.types import AXES
-from mavlink_bridge.wire import wire_attitude, wire_rotor_rpm
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.wire import (
+    CommandRejected,
+    attitude_fields,
+    controls_to_rpm,
+    f32,
+    ms_to_s,
+    quaternion_wxyz,
+    rpm_to_controls,
+    s_to_usec,
+    sim_time_ms,
+    usec_to_s,
+    wire_attitude,
+    wire_rotor_rpm,
+)
 
+from .core import CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from .disturbances import DisturbanceModel
 from .metrics import summarize
 from .plant import Plant
@@ -43,12 +59,19 @@ __all__ = [
     "load_spec",
     "VEHICLE_COLUMNS",
     "CONTROL_COLUMNS",
+    "LINK_COLUMNS",
+    "run_inprocess",
+    "fill_for_metrics",
+    "reference_at",
 ]
 
 # Columns the vehicle side logs at each control instant (true state, rotor speeds in effect).
 VEHICLE_COLUMNS = ("t", "roll", "pitch", "yaw", "p", "q", "r", "w1", "w2", "w3", "w4")
 # Columns the controller side logs per control step, before the controller's telemetry keys.
 CONTROL_COLUMNS = ("roll_ref", "pitch_ref", "yaw_ref", "u_roll", "u_pitch", "u_yaw", "sat_roll", "sat_pitch", "sat_yaw")
+# Columns every run ends with: sensor-to-actuator delay of the command in effect (sim s), its StaleState
+# code, and whether the link delivered the step's ATTITUDE to the controller (1) or lost it (0).
+LINK_COLUMNS = ("cmd_age_s", "stale_state", "delivered")
 
 
 class ExitStatus(enum.Enum):
@@ -151,15 +174,23 @@ def resolve_spec(
     seed: int | None,
     overrides: Mapping[str, Any] | None,
 ) -> ScenarioSpec:
+    """The scenario with ``controller`` (``NAME[:PRESET]``), ``seed`` and ``overrides`` applied.
+
+    ``controller`` replaces the scenario's controller section (its gains were the scenario controller's);
+    gain overrides (``controller.gains.KEY``) apply on top of the chosen preset, and the spec records the
+    complete gains used."""
     if isinstance(scenario, ScenarioSpec):
         spec = scenario
         if overrides:
             raise ValueError("overrides apply to a scenario file; pass a path, or change the ScenarioSpec")
+        if controller is not None:
+            name, _, preset = controller.partition(":")
+            spec = _replace(spec, controller=controller_spec(name, preset or "paper"))
     else:
+        if controller is not None:
+            name, _, preset = controller.partition(":")
+            overrides = {"controller": {"name": name, "preset": preset or "paper"}, **(overrides or {})}
         spec = load_scenario(scenario, overrides)
-    if controller is not None:
-        name, _, preset = controller.partition(":")
-        spec = _replace(spec, controller=controller_spec(name, preset or "paper"))
     if seed is not None:
         spec = _replace(spec, seed=int(seed))
     return spec
@@ -188,14 +219,27 @@ def load_spec(path: str | Path) -> ScenarioSpec:
 
 
 def run_inprocess(
-    spec: ScenarioSpec, progress: Callable[[float], None] | None = None, wire_rounding: bool = False
+    spec: ScenarioSpec,
+    progress: Callable[[float], None] | None = None,
+    wire_rounding: bool = False,
+    policy: CommandPolicy | None = None,
 ) -> RunResult:
     """The whole loop in this process, sim-timed; see the module docstring.
 
     ``wire_rounding`` passes the measurement and the rotor command through exactly the conversions of the
     MAVLink path (time in whole ms, float32 fields, normalised controls), so that the result equals a
-    lockstep MAVLink run bit for bit.
+    lockstep MAVLink run bit for bit. A scenario whose link is not ideal runs through
+    :func:`run_linked` (always with the wire rounding): the link in simulated time, ``policy`` (the
+    stale policy and the command-age limit) and the companion's newest-sample rule, exactly as the
+    lockstep flight model and the companion run it.
     """
+    if spec.clock != "lockstep":
+        raise ValueError(f"clock: {spec.clock!r} paces the MAVLink loop by the wall clock; in process the loop "
+                         "runs in simulated time (lockstep): use transport 'mavlink', or clock lockstep")
+    if not spec.link.is_ideal:
+        return run_linked(spec, policy or CommandPolicy(), progress)
+    if policy is not None:
+        policy.check()  # with an ideal link in lockstep every command answers its own step: always fresh
     wall0 = time.perf_counter()
     plant = build_plant(spec)
     sensor = build_sensor(spec)
@@ -217,7 +261,6 @@ def run_inprocess(
     measure = sensor.measure
     advance = plant.advance
     rpm_lo, rpm_hi = spec.vehicle.rotor_min_rpm, spec.vehicle.rotor_max_rpm
-    isfinite = math.isfinite
     x = plant.state
     for k in range(n_steps):
         t = k * period
@@ -236,13 +279,7 @@ def run_inprocess(
         log_row([t, *x, *rpm, ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *sat, *telemetry_values()])
         advance(period, cmd)
         x = plant.state
-        roll, pitch, yaw, p, q, r = x
-        # |roll| < limit and |pitch| < limit (a NaN or infinite roll or pitch fails the comparison), and the
-        # rest finite: a finite sum means finite terms; a non-finite sum may be an overflow, so then each
-        # is checked.
-        if not (-limit < roll < limit and -limit < pitch < limit
-                and (isfinite(yaw + p + q + r)
-                     or (isfinite(yaw) and isfinite(p) and isfinite(q) and isfinite(r)))):
+        if not within_limits(*x, limit):
             status = ExitStatus.DIVERGED
             message = f"diverged at t={t + period:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
             break
@@ -251,11 +288,20 @@ def run_inprocess(
     if progress is not None:
         progress(1.0)
     data = columns_from_flat(columns, log)
+    n = len(data["t"])
+    # An ideal link in lockstep: every step's command answers that step's own sample (age 0, fresh), and
+    # every ATTITUDE is delivered.
+    data.update(cmd_age_s=np.zeros(n), stale_state=np.full(n, float(StaleState.FRESH)), delivered=np.ones(n))
     wall = time.perf_counter() - wall0
     summary = build_summary(
         spec, data, status, message, wall_time_s=wall, transport="inprocess" + ("+wire" if wire_rounding else "")
     )
-    return RunResult(spec, columns, data, summary, status, message)
+    return RunResult(spec, columns + LINK_COLUMNS, data, summary, status, message)
+
+
+def _plain_gains(gains: Mapping[str, Any]) -> dict[str, Any]:
+    """The complete gains of the run as JSON data (tuples as lists)."""
+    return {k: list(v) if isinstance(v, tuple) else v for k, v in gains.items()}
 
 
 def _telemetry_values(controller: Any) -> Callable[[], tuple[float, ...]]:
@@ -295,6 +341,7 @@ def build_summary(
         "scenario": spec.name,
         "source": spec.source,
         "controller": spec.controller.label,
+        "gains": _plain_gains(spec.controller.gains),
         "seed": spec.seed,
         "duration_s": spec.duration_s,
         "simulated_s": sim_time,
@@ -316,3 +363,205 @@ def build_summary(
         summary["realtime_factor"] = sim_time / wall
     summary.update(extra)
     return summary
+
+
+# --------------------------------------------------------------------------------------------------
+# The loop with a link: what the lockstep flight model and the companion do, in one process
+
+_UP_TYPE = "SET_ACTUATOR_CONTROL_TARGET"
+_CMD_FRAME_BYTES = 55  # its MAVLink 2 frame, unsigned: 10 header + 43 payload (no trailing zero) + 2 CRC
+
+
+class _Frames:
+    """Wire sizes (bytes) of the flight model's messages, for a link with a serial line: the frames
+    themselves are packed by pymavlink exactly as the flight model packs them (MAVLink 2 trims a
+    payload's trailing zero bytes, so a size depends on the values). Without a serial line the size
+    plays no part and nothing is packed."""
+
+    def __init__(self, needed: bool):
+        self.needed = needed
+        if needed:
+            self.mav = common.MAVLink(None, srcSystem=1, srcComponent=1)
+
+    def size(self, encode: Callable[[Any], Any]) -> int:
+        return len(encode(self.mav).pack(self.mav)) if self.needed else 0
+
+
+def run_linked(
+    spec: ScenarioSpec, policy: CommandPolicy, progress: Callable[[float], None] | None = None
+) -> RunResult:
+    """The loop with the scenario's link emulated in simulated time, in this process.
+
+    Per step, as :mod:`aismc_sitl.flight_model` (lockstep) and :mod:`aismc_sitl.companion` do it: the
+    flight model's messages of the step (ATTITUDE, ATTITUDE_QUATERNION; HEARTBEAT and SYSTEM_TIME once a
+    simulated second; a STATUSTEXT before step 0) are offered to the ``down`` direction in that order
+    (seeded ``derived_seeds(seed)[3]``, so the random draws are the flight model's); of what is due, the
+    newest ATTITUDE newer than every one delivered before is answered by the control stack (through the
+    float32 wire fields); the answer is offered to ``up`` (``[2]``) at the step's time; every command
+    due is validated (controls in [0, 1], the command-age limit of ``policy``) and the newest accepted
+    one drives the rotors under the stale policy (:class:`~sitl.core.CommandHold`). The result equals
+    a lockstep MAVLink run of the same scenario and seed bit for bit, logs in the same columns
+    (the controller columns of each step from the sample its command answered, NaN before the first).
+    """
+    policy.check()
+    wall0 = time.perf_counter()
+    plant = build_plant(spec)
+    sensor = build_sensor(spec)
+    stack = build_control_stack(spec)
+    link = spec.link
+    seeds = derived_seeds(spec.seed)
+    down = LinkDirection(link.down, int(seeds[3]))
+    up = LinkDirection(link.up, int(seeds[2]))
+    period = spec.control_period_s
+    rate = spec.control_rate_hz
+    n_steps = int(round(spec.duration_s * rate))
+    steps_per_s = max(1, int(round(rate)))
+    limit = spec.divergence_limit_rad
+    v = spec.vehicle
+    rpm_lo, rpm_hi = v.rotor_min_rpm, v.rotor_max_rpm
+    hold = CommandHold(policy, rate, v.hover_rpm, rpm_lo)
+    tel_keys = tuple(stack.telemetry())
+    telemetry_values = _telemetry_values(stack.controller)
+    n_ctrl = len(CONTROL_COLUMNS) + len(tel_keys)
+    nan_ctrl = (math.nan,) * n_ctrl
+    columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tel_keys + LINK_COLUMNS
+    frames = _Frames(link.down.baud is not None or link.up.baud is not None)
+    # SYSTEM_TIME's Unix time (lockstep: epoch + sim time) plays no part but in its frame size.
+    epoch_us = int(time.time() * 1e6)
+    log: list[float] = []
+    log_row = log.extend
+    status = ExitStatus.COMPLETED
+    message = ""
+    tick = max(1, n_steps // 100)
+    measure = sensor.measure
+    advance = plant.advance
+    step = stack.step
+    answered: dict[int, tuple[float, ...]] = {}  # sample -> the controller's columns for it
+    newest_delivered = -1
+    cmd_sample = -1
+    cmd_sample_t = math.nan
+    ctrl_row = nan_ctrl
+    counts = {"accepted": 0, "refused": {"out_of_range": 0, "non_finite": 0, "too_old": 0}, "answered": 0}
+    # The flight model's first message through the link: its start STATUSTEXT, offered at t = 0.
+    text = f"aismc-sitl: {spec.name[:20]} lockstep {rate:g} Hz"[:50].encode("ascii", "replace")
+    down.submit(0.0, None, "STATUSTEXT", frames.size(lambda m: m.statustext_encode(6, text)))
+    x = plant.state
+    for k in range(n_steps):
+        t = k * period
+        rpm_now = plant.rotor_rpm
+        meas = measure(x)
+        ms = sim_time_ms(t)
+        t_w, m_w = wire_attitude(t, meas)
+        if frames.needed:  # the fields exactly as the flight model packs them
+            fields = attitude_fields(t, meas)
+            qw = quaternion_wxyz(fields[1], fields[2], fields[3])
+            a_size = frames.size(lambda m: m.attitude_encode(*fields))
+            q_size = frames.size(lambda m: m.attitude_quaternion_encode(ms, *qw, *fields[4:]))
+        else:
+            a_size = q_size = 0
+        delivered = 0.0 if down.submit(t, (k, t_w, m_w), "ATTITUDE", a_size) is None else 1.0
+        down.submit(t, None, "ATTITUDE_QUATERNION", q_size)
+        if k % steps_per_s == 0:
+            down.submit(t, None, "HEARTBEAT", frames.size(lambda m: m.heartbeat_encode(2, 0, 129, 0, 4)))
+            down.submit(t, None, "SYSTEM_TIME", frames.size(
+                lambda m: m.system_time_encode(epoch_us + int(round(t * 1e6)), ms)))
+        # The companion answers the newest ATTITUDE delivered now if it is newer than every one before.
+        want = None
+        for payload in down.pop_due(t):
+            if payload is not None and payload[0] > newest_delivered:
+                newest_delivered = payload[0]
+                want = payload
+        if want is not None:
+            j, tj, mj = want
+            try:
+                out = step(tj, mj)
+            except (ArithmeticError, ValueError) as exc:
+                status, message = ExitStatus.CONTROLLER_FAULT, f"{type(exc).__name__}: {exc} at t={tj:.6f} s"
+                break
+            ref, tq, _applied, sat, rpm_cmd = out
+            controls = [f32(c) for c in rpm_to_controls(rpm_cmd, rpm_lo, rpm_hi)]
+            if not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
+                status, message = ExitStatus.CONTROLLER_FAULT, f"non-finite rotor command {rpm_cmd} rpm at t={tj:.6f} s"
+                break
+            answered[j] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *(1.0 * s for s in sat),
+                           *telemetry_values())
+            counts["answered"] += 1
+            up.submit(t, (s_to_usec(tj), controls), _UP_TYPE, _CMD_FRAME_BYTES)
+        new_rpm = None
+        for usec, controls in up.pop_due(t):
+            try:
+                rpm = controls_to_rpm(controls, rpm_lo, rpm_hi)
+            except CommandRejected as exc:
+                counts["refused"][exc.reason] += 1
+                continue
+            jj = int(round(usec * 1e-6 * rate))
+            if not (0 <= jj <= k and s_to_usec(ms_to_s(sim_time_ms(jj * period))) == usec):
+                jj = -1
+            sample_t = jj * period if jj >= 0 else usec_to_s(usec)
+            if jj != k and too_old(t, sample_t, policy.max_command_age_s):
+                counts["refused"]["too_old"] += 1
+                continue
+            counts["accepted"] += 1
+            new_rpm = rpm
+            cmd_sample, cmd_sample_t = jj, sample_t
+            ctrl_row = answered.get(jj, nan_ctrl)  # kept: a duplicate or a late copy may be accepted again
+        if new_rpm is not None:
+            hold.arrived(k, new_rpm)
+        rpm_apply = hold.select(k, t)
+        age = (k - cmd_sample) * period if cmd_sample >= 0 else t - cmd_sample_t
+        ref_t = reference_signal_at(stack, ms_to_s(ms))
+        log_row([t, *x, *rpm_now, *ref_t, *ctrl_row[3:], age, float(hold.state), delivered])
+        advance(period, rpm_apply)
+        x = plant.state
+        if not within_limits(*x, limit):
+            status = ExitStatus.DIVERGED
+            message = f"diverged at t={t + period:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
+            break
+        if progress is not None and k % tick == 0:
+            progress(k / n_steps)
+    if progress is not None:
+        progress(1.0)
+    data = columns_from_flat(columns, log)
+    wall = time.perf_counter() - wall0
+    summary = build_summary(spec, fill_for_metrics(data), status, message, wall_time_s=wall, transport="inprocess+link")
+    summary["link"] = {
+        "mode": "sim_time",
+        "down": direction_summary(down, link.down, "ATTITUDE"),
+        "up": direction_summary(up, link.up, _UP_TYPE),
+        "commands": counts,
+        "stale_time_s": {s.name.lower(): hold.state_steps[s] * period for s in StaleState},
+    }
+    return RunResult(spec, columns, data, summary, status, message)
+
+
+def reference_signal_at(stack: ControlStack, t_s: float) -> tuple[float, float, float]:
+    """The stack's reference angles (roll, pitch, yaw; rad) at ``t_s``."""
+    ref = stack.reference(t_s)
+    return ref.roll.angle, ref.pitch.angle, ref.yaw.angle
+
+
+def reference_at(spec: ScenarioSpec, t_s: np.ndarray) -> np.ndarray:
+    """The scenario's reference angles (roll, pitch, yaw; rad) at each time, evaluated at the whole ms the
+    ATTITUDE carries (the companion's sample time), as the companion's control stack evaluates them."""
+    signal_eval = reference_signal(spec).eval
+    out = np.empty((len(t_s), 3))
+    for i, t in enumerate(t_s.tolist()):
+        ref = signal_eval(ms_to_s(sim_time_ms(t)))
+        out[i] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle)
+    return out
+
+
+def fill_for_metrics(data: Mapping[str, np.ndarray]) -> dict[str, np.ndarray]:
+    """Forward-fill NaN controller columns (the command in effect is the last one applied; 0 before any)."""
+    out = dict(data)
+    for c in CONTROL_COLUMNS:
+        col = out.get(c)
+        if col is None or not np.isnan(col).any():
+            continue
+        mask = np.isnan(col)
+        idx = np.where(~mask, np.arange(len(col)), 0)
+        np.maximum.accumulate(idx, out=idx)
+        col = col[idx]
+        col[np.isnan(col)] = 0.0
+        out[c] = col
+    return out

@@ -86,3 +86,15 @@ def test_columns_from_flat_equals_columns_from_rows():
         np.testing.assert_array_equal(a[c], b[c])
     with pytest.raises(ValueError, match="whole rows"):
         columns_from_flat(cols, flat[:-1])
+
+
+def test_gain_overrides_apply_on_top_of_the_chosen_preset_and_are_recorded(tmp_path):
+    """``--controller aismc:robust --set controller.gains.K=5``: K is 5 in the run, and the summary says so."""
+    res = run_scenario(REPO / "scenarios/paper/scenario1-nominal.yaml", controller="aismc:robust",
+                       overrides={"controller.gains.K": 5.0, "duration_s": 0.5})
+    assert res.spec.controller.label == "aismc:robust"
+    assert res.spec.controller.gains["K"] == 5.0
+    assert res.summary["gains"]["K"] == 5.0
+    plain = run_scenario(REPO / "scenarios/paper/scenario1-nominal.yaml", controller="aismc:robust",
+                         overrides={"duration_s": 0.5})
+    assert plain.summary["gains"]["K"] != 5.0
