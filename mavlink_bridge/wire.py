@@ -51,6 +51,8 @@ COMPANION_COMPONENT = 191  # MAV_COMP_ID_ONBOARD_COMPUTER
 DEFAULT_ROTOR_GROUP = 0
 
 _F32 = struct.Struct("<f")
+_F32x6 = struct.Struct("<6f")
+_F32x8 = struct.Struct("<8f")
 
 
 def f32(x: float) -> float:
@@ -87,8 +89,8 @@ def attitude_from_fields(time_boot_ms: int, roll: float, pitch: float, yaw: floa
 
 def wire_attitude(t_s: float, meas: Attitude) -> tuple[float, Attitude]:
     """What a receiver decodes from the ATTITUDE sent for ``(t_s, meas)`` (float32 fields, ms time)."""
-    ms, roll, pitch, yaw, p, q, r = attitude_fields(t_s, meas)
-    return ms_to_s(ms), Attitude(f32(roll), f32(pitch), f32(yaw), f32(p), f32(q), f32(r))
+    ms, *fields = attitude_fields(t_s, meas)
+    return ms_to_s(ms), Attitude._make(_F32x6.unpack(_F32x6.pack(*fields)))
 
 
 def quaternion_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -157,7 +159,12 @@ def controls_to_rpm(controls: Sequence[float], rotor_min_rpm: float, rotor_max_r
     )
 
 
+def wire_controls(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, ...]:
+    """The eight ``controls`` of SET_ACTUATOR_CONTROL_TARGET for ``rotor_rpm`` as the receiver decodes them
+    (float32)."""
+    return _F32x8.unpack(_F32x8.pack(*rpm_to_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm)))
+
+
 def wire_rotor_rpm(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, float, float, float]:
     """What the vehicle applies for ``rotor_rpm`` sent as float32 controls."""
-    controls = [f32(v) for v in rpm_to_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm)]
-    return controls_to_rpm(controls, rotor_min_rpm, rotor_max_rpm)
+    return controls_to_rpm(wire_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm), rotor_min_rpm, rotor_max_rpm)

@@ -28,14 +28,13 @@ from mavlink_bridge.wire import (
     CommandRejected,
     attitude_fields,
     controls_to_rpm,
-    f32,
     ms_to_s,
     quaternion_wxyz,
-    rpm_to_controls,
     s_to_usec,
     sim_time_ms,
     usec_to_s,
     wire_attitude,
+    wire_controls,
     wire_rotor_rpm,
 )
 
@@ -436,6 +435,7 @@ def run_linked(
     measure = sensor.measure
     advance = plant.advance
     step = stack.step
+    reference = stack.reference
     answered: dict[int, tuple[float, ...]] = {}  # sample -> the controller's columns for it
     newest_delivered = -1
     cmd_sample = -1
@@ -459,7 +459,8 @@ def run_linked(
             q_size = frames.size(lambda m: m.attitude_quaternion_encode(ms, *qw, *fields[4:]))
         else:
             a_size = q_size = 0
-        delivered = 0.0 if down.submit(t, (k, t_w, m_w), "ATTITUDE", a_size) is None else 1.0
+        ref_k = reference(t_w)  # the reference at the sample's time: logged now, used when it is answered
+        delivered = 0.0 if down.submit(t, (k, t_w, m_w, ref_k), "ATTITUDE", a_size) is None else 1.0
         down.submit(t, None, "ATTITUDE_QUATERNION", q_size)
         if k % steps_per_s == 0:
             down.submit(t, None, "HEARTBEAT", frames.size(lambda m: m.heartbeat_encode(2, 0, 129, 0, 4)))
@@ -472,14 +473,14 @@ def run_linked(
                 newest_delivered = payload[0]
                 want = payload
         if want is not None:
-            j, tj, mj = want
+            j, tj, mj, ref_j = want
             try:
-                out = step(tj, mj)
+                out = step(tj, mj, ref_j)
             except (ArithmeticError, ValueError) as exc:
                 status, message = ExitStatus.CONTROLLER_FAULT, f"{type(exc).__name__}: {exc} at t={tj:.6f} s"
                 break
             ref, tq, _applied, sat, rpm_cmd = out
-            controls = [f32(c) for c in rpm_to_controls(rpm_cmd, rpm_lo, rpm_hi)]
+            controls = wire_controls(rpm_cmd, rpm_lo, rpm_hi)
             if not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
                 status, message = ExitStatus.CONTROLLER_FAULT, f"non-finite rotor command {rpm_cmd} rpm at t={tj:.6f} s"
                 break
@@ -509,8 +510,8 @@ def run_linked(
             hold.arrived(k, new_rpm)
         rpm_apply = hold.select(k, t)
         age = (k - cmd_sample) * period if cmd_sample >= 0 else t - cmd_sample_t
-        ref_t = reference_signal_at(stack, ms_to_s(ms))
-        log_row([t, *x, *rpm_now, *ref_t, *ctrl_row[3:], age, float(hold.state), delivered])
+        log_row([t, *x, *rpm_now, ref_k.roll.angle, ref_k.pitch.angle, ref_k.yaw.angle, *ctrl_row[3:], age,
+                 float(hold.state), delivered])
         advance(period, rpm_apply)
         x = plant.state
         if not within_limits(*x, limit):
@@ -532,12 +533,6 @@ def run_linked(
         "stale_time_s": {s.name.lower(): hold.state_steps[s] * period for s in StaleState},
     }
     return RunResult(spec, columns, data, summary, status, message)
-
-
-def reference_signal_at(stack: ControlStack, t_s: float) -> tuple[float, float, float]:
-    """The stack's reference angles (roll, pitch, yaw; rad) at ``t_s``."""
-    ref = stack.reference(t_s)
-    return ref.roll.angle, ref.pitch.angle, ref.yaw.angle
 
 
 def reference_at(spec: ScenarioSpec, t_s: np.ndarray) -> np.ndarray:

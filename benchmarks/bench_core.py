@@ -1,0 +1,73 @@
+"""Per-step cost of the in-process loop: this tree against another commit, and with a link against none.
+
+Two ratios measured in one run, interleaved so that a change of machine load hits both sides alike:
+
+* ``tree``: the in-process loop of a scenario (default: paper scenario 1, AISMC, 30 s at 100 Hz) in this
+  tree against the same loop in a checkout of another commit (``--old DIR``, a ``git worktree`` of it),
+  each in a fresh interpreter with that tree first on ``sys.path``; the best wall time per step of
+  ``--repeats`` runs each (issue: per-step cost within 5 %).
+* ``link``: in this tree, the same scenario with a link emulated in simulated time (20 ms each way,
+  10 % loss) against no link (issue: at most 15 % more per step).
+
+    git worktree add /tmp/old-tree <commit>
+    .venv/bin/python benchmarks/bench_core.py --old /tmp/old-tree [--repeats 7]
+
+This is a benchmark, not a test: nothing under ``tests/`` imports it.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import subprocess
+import sys
+from pathlib import Path
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "scenarios" / "paper" / "scenario1-nominal.yaml"
+
+_SNIPPET = r"""
+import json, sys, time
+sys.path.insert(0, {tree!r})
+from sitl.runner import resolve_spec, run_inprocess
+spec = resolve_spec({scenario!r}, {controller!r}, None, {overrides!r})
+run_inprocess(spec)  # warm-up: imports, caches
+t0 = time.perf_counter()
+res = run_inprocess(spec)
+wall = time.perf_counter() - t0
+print(json.dumps({{"wall_s": wall, "steps": len(res.data["t"])}}))
+"""
+
+
+def _one(tree: Path, controller: str, overrides: dict) -> float:
+    """Wall seconds per step of one in-process run in a fresh interpreter with ``tree`` first on the path."""
+    code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides)
+    out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tree)
+    d = json.loads(out.stdout.strip().splitlines()[-1])
+    return d["wall_s"] / d["steps"]
+
+
+def main(argv: list[str] | None = None) -> int:
+    p = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    p.add_argument("--old", type=Path, help="a checkout of the commit to compare against (git worktree)")
+    p.add_argument("--controller", default="aismc")
+    p.add_argument("--repeats", type=int, default=7)
+    args = p.parse_args(argv)
+    link = {"link.both.latency_s": 0.02, "link.both.loss": {"kind": "bernoulli", "rate": 0.1}}
+    cases = {"new": (REPO, {}), "new+link": (REPO, link)}
+    if args.old is not None:
+        cases["old"] = (args.old.resolve(), {})
+    best = {name: float("inf") for name in cases}
+    for _ in range(args.repeats):
+        for name, (tree, overrides) in cases.items():
+            best[name] = min(best[name], _one(tree, args.controller, overrides))
+    for name, v in best.items():
+        print(f"{name:10s} {v * 1e6:8.2f} us/step (best of {args.repeats})")
+    if "old" in best:
+        print(f"new / old        {best['new'] / best['old']:.3f}")
+    print(f"link / no link   {best['new+link'] / best['new']:.3f}")
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
