@@ -11,7 +11,6 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
-import time
 from fractions import Fraction
 
 import numpy as np
@@ -477,25 +476,6 @@ def test_ideal_direction_is_a_pass_through() -> None:
     assert link.pop_due(0.5) == [b"a", b"b"]
     assert link.pop_due(0.5) == [] and link.next_due_s() is None
     assert link.stats["delivered"] == 2 and link.delays_s() == [0.0, 0.0]
-
-
-def test_ideal_pass_through_cost(capsys: pytest.CaptureFixture[str]) -> None:
-    """Reported, not asserted: one submit plus one pop_due on the ideal path."""
-    n = 100_000
-    data = bytes(40)
-    costs = {}
-    for record in (True, False):
-        link = LinkDirection(DirectionSpec(), 0, record=record)
-        start = time.perf_counter()
-        for k in range(n):
-            t = k * 0.01
-            link.submit(t, data, "ATTITUDE")
-            link.pop_due(t)
-        costs[record] = (time.perf_counter() - start) / n * 1e6
-        assert link.stats["delivered"] == n
-    with capsys.disabled():
-        print(f"\nideal pass-through: submit + pop_due = {costs[True]:.2f} us (record on), "
-              f"{costs[False]:.2f} us (record off)")
 
 
 def test_record_off_keeps_counters_only() -> None:
