@@ -251,14 +251,20 @@ def _assert_log_reaches(path: Path, kill_wall: float, sim0_wall: float, *, time_
 
 def _assert_tlog_reaches(path: Path, kill_wall: float) -> float:
     """A tlog, parsed by pymavlink to its last complete frame: in order, reaching within FLUSH_GAP_S of the kill,
-    and as full as the loop makes it over the time it spans (per step an ATTITUDE, its ATTITUDE_QUATERNION and
-    the command answering it: 80 % of that, for the steps at its two ends); how long before the kill it ends."""
-    counts, stamps, _ = _tlog(path)
+    and as full as the loop makes it over the time it spans: per step an ATTITUDE and its ATTITUDE_QUATERNION
+    (80 % of the steps, for the steps at its two ends), and as many commands as the companion logged answers to
+    the samples in that span (80 %: how many it answers depends on how soon it gets a CPU, which this does not
+    assert); how long before the kill it ends."""
+    counts, stamps, attitude = _tlog(path)
     assert np.all(np.diff(stamps) >= -1e-3)  # in the order written
     assert stamps[-1] >= kill_wall - FLUSH_GAP_S, (path.name, kill_wall - stamps[-1])
     steps = (stamps[-1] - stamps[0]) / PERIOD_S
     assert steps >= 50 and counts["ATTITUDE"] >= 0.8 * steps, (path.name, steps, counts)
-    assert counts["ATTITUDE_QUATERNION"] >= 0.8 * steps and counts["SET_ACTUATOR_CONTROL_TARGET"] >= 0.8 * steps, counts
+    assert counts["ATTITUDE_QUATERNION"] >= 0.8 * steps, counts
+    answers = _column(path.parent / "companion.csv", "t")
+    first_s, last_s = attitude[0][1] / 1000.0, attitude[-1][1] / 1000.0
+    in_span = int(np.count_nonzero((answers >= first_s) & (answers <= last_s)))
+    assert in_span >= 1 and counts["SET_ACTUATOR_CONTROL_TARGET"] >= 0.8 * in_span - 2, (path.name, in_span, counts)
     return kill_wall - stamps[-1]
 
 
