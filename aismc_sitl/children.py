@@ -137,7 +137,7 @@ def _child_main(argv: list[str], main: Main, stdout_fd: int, stderr_fd: int, env
         os.dup2(stderr_fd, 2)
         for fd in (devnull, stdout_fd):
             os.close(fd)
-        sys.stdin = open(0, "r", closefd=False)
+        sys.stdin = open(0, closefd=False)
         sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), line_buffering=True)
         sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), line_buffering=True, write_through=True)
         signal.signal(signal.SIGINT, signal.default_int_handler)

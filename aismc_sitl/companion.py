@@ -205,6 +205,21 @@ class LinkStats:
         "setpoints_rejected", "lost_by_seq", "reordered", "attitude_non_finite",
     )
 
+    attitude_received: int
+    attitude_processed: int
+    duplicates: int
+    stale_dropped: int
+    skipped_not_newest: int
+    commands_sent: int
+    heartbeats_sent: int
+    vehicle_heartbeats: int
+    setpoints_received: int
+    setpoints_ignored: int
+    setpoints_rejected: int
+    lost_by_seq: int
+    reordered: int
+    attitude_non_finite: int
+
     def __init__(self) -> None:
         for name in self.__slots__:
             setattr(self, name, 0)

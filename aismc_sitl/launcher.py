@@ -118,7 +118,7 @@ class _StopRequest:
         self.signum: int | None = None
         self._previous: dict[int, Any] = {}
 
-    def __enter__(self) -> "_StopRequest":
+    def __enter__(self) -> _StopRequest:
         if threading.current_thread() is threading.main_thread():
             for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
                 if signal.getsignal(signum) is default:
@@ -313,7 +313,7 @@ def _wait_ready(children: list[Child], timeout_s: float, stops: _StopRequest) ->
             child = by_fd[fd]
             if any(e.get("event") == "ready" for e in child.read_events(0.0)):
                 del pending[child.name]
-        for name, child in list(pending.items()):
+        for child in list(pending.values()):
             if child.poll() is not None:
                 return f"{child.describe_exit()}"
         if time.monotonic() > deadline:

@@ -195,7 +195,7 @@ def _raw_companion(port: int) -> None:
     while time.monotonic() < deadline:
         try:
             data = sock.recv(65535)
-        except socket.timeout:
+        except TimeoutError:
             sock.sendto(b"hello", dest)
             continue
         if not data:

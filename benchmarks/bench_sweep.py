@@ -250,7 +250,7 @@ def bench_link(scenario: str, controller: str, impaired: dict[str, Any], repeats
                duration_s: float | None, warmup: bool, out: Callable[[str], None]) -> dict[str, Any]:
     cases = {"ideal": ({}, False), "impaired": (impaired, True)}
     if warmup:
-        for name, (ov, _) in cases.items():
+        for ov, _ in cases.values():
             _one_link_run(scenario, controller, ov, cpu, duration_s)
     runs: dict[str, list[dict[str, Any]]] = {name: [] for name in cases}
     problems: list[str] = []

@@ -143,7 +143,7 @@ class MessageCodec:
         self._tail_arrays = tuple(slice(a, b) for a, b in self._plan if b is not None) if tail else ()
 
     @classmethod
-    def for_class(cls, msg_class: Any, crc: Callable[[bytes, int], int]) -> "MessageCodec | None":
+    def for_class(cls, msg_class: Any, crc: Callable[[bytes, int], int]) -> MessageCodec | None:
         try:
             return cls(msg_class, crc)
         except ValueError:
@@ -332,7 +332,7 @@ class Endpoint:
         self._readable: Callable[[int], list] | None = None  # poll(0) of the socket
 
     # -- lifecycle ---------------------------------------------------------------------------------
-    def start(self) -> "Endpoint":
+    def start(self) -> Endpoint:
         if self.scheme in ("udpin", "tcpin"):
             _probe_bind(self.url, self.scheme, self.host, self.port)
         try:
@@ -401,7 +401,7 @@ class Endpoint:
                 self._sock = None
                 self._readable = None
 
-    def __enter__(self) -> "Endpoint":
+    def __enter__(self) -> Endpoint:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:

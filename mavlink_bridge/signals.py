@@ -62,7 +62,7 @@ class StopSignals:
         self._old_fd = -1
         self._pair: tuple[socket.socket, socket.socket] | None = None
 
-    def __enter__(self) -> "StopSignals":
+    def __enter__(self) -> StopSignals:
         if threading.current_thread() is not threading.main_thread():
             return self
         r, w = socket.socketpair()

@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 from bisect import bisect_right
-from typing import Sequence, Union
+from typing import Sequence
 
 from controller.mixer import Mixer
 from controller.types import ZERO_TORQUE, Attitude, Torque
@@ -38,7 +38,7 @@ from .vehicle import VehicleParams
 
 __all__ = ["Plant", "Fault", "derivative", "fault_state"]
 
-Fault = Union[LossOfEffectiveness, StuckRotor]
+Fault = LossOfEffectiveness | StuckRotor
 _NO_STUCK = (None, None, None, None)
 _FULL_EFFECT = (1.0, 1.0, 1.0, 1.0)
 _NAN_STATE = (math.nan,) * 6

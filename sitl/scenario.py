@@ -866,7 +866,7 @@ _MESSAGE_KEYS: dict[str, Node] = {
 _KINDED: dict[str, type] = {"jitter": JitterSpec, "loss": LossSpec}  # a new `kind` replaces the whole model
 
 
-@functools.lru_cache(maxsize=None)
+@functools.cache
 def _mavlink_message_names() -> frozenset[str]:
     """Message names of pymavlink's MAVLink 2 ``common`` dialect (the one our endpoints speak)."""
     from pymavlink.dialects.v20 import common  # imported lazily: only per_message needs it

@@ -46,7 +46,7 @@ class VehicleParams:
         """(Jx, Jy, Jz), kg m^2."""
         return (self.jx_kg_m2, self.jy_kg_m2, self.jz_kg_m2)
 
-    def scaled(self, inertia: float = 1.0, thrust_coeff: float = 1.0, drag_coeff: float = 1.0) -> "VehicleParams":
+    def scaled(self, inertia: float = 1.0, thrust_coeff: float = 1.0, drag_coeff: float = 1.0) -> VehicleParams:
         """The same vehicle with inertia, b and d multiplied by the given factors (model uncertainty)."""
         return replace(
             self,

@@ -28,7 +28,6 @@ import numpy as np
 import pytest
 
 from aismc_sitl import ExitStatus, run_scenario
-from aismc_sitl.launcher import ChildFailed
 from sitl.runner import read_timeseries, resolve_spec, run_inprocess
 
 REPO = Path(__file__).resolve().parents[1]
@@ -88,7 +87,7 @@ def test_outputs_and_tlog_readable_by_mavlogdump(tmp_path):
         capture_output=True, text=True, timeout=60,
     )
     assert dump.returncode == 0, dump.stderr
-    attitude_lines = [l for l in dump.stdout.splitlines() if "ATTITUDE" in l]
+    attitude_lines = [line for line in dump.stdout.splitlines() if "ATTITUDE" in line]
     assert len(attitude_lines) == steps
 
 
@@ -126,7 +125,7 @@ def test_killed_companion_is_reported_and_logs_kept(tmp_path):
     assert "companion" in stderr and "signal 9" in stderr
     data = read_timeseries(out / "timeseries.csv")
     assert len(data["t"]) == 500
-    events = [json.loads(l) for l in (out / "events.jsonl").read_text().splitlines()]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "stale" for e in events)
     assert np.isfinite(data["roll"]).all()
     killed_at = data["t"][data["stale_state"] == 0][-1]  # the last step the flight model called fresh

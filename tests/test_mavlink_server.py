@@ -133,7 +133,7 @@ def finish(proc: subprocess.Popen, timeout: float = TIMEOUT_S) -> tuple[int, lis
     except subprocess.TimeoutExpired:
         proc.kill()
         out, err = proc.communicate()
-        raise AssertionError(f"the sim did not end within {timeout} s; stderr:\n{err}")
+        raise AssertionError(f"the sim did not end within {timeout} s; stderr:\n{err}") from None
     lines = [json.loads(line) for line in out.splitlines() if line.strip()]
     return proc.returncode, lines, err
 

@@ -10,7 +10,7 @@ from __future__ import annotations
 
 import importlib.util
 import math
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -22,7 +22,7 @@ longrun = importlib.util.module_from_spec(_spec)
 _spec.loader.exec_module(longrun)
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(case: str, rate_hz: float, noise_rad: float, duration_s: float):
     return longrun.run_case(case, rate_hz, noise_rad, duration_s)
 

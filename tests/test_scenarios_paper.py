@@ -5,7 +5,7 @@ Bounds are our measurements with margin (see docs/reproduction.md for the number
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ AXES = ("roll", "pitch", "yaw")
 AISMC_PRESETS = ("aismc", "aismc:robust")
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(scenario: int, controller: str):
     return run_scenario(SCENARIOS[scenario], controller=controller)
 

@@ -6,8 +6,6 @@ import hashlib
 import json
 import os
 import socket
-import stat
-import struct
 import subprocess
 import sys
 import threading
