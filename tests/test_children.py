@@ -15,6 +15,9 @@ import pytest
 from aismc_sitl import run_scenario
 from aismc_sitl.children import fork_is_safe, resolve_spawn
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "scenarios" / "examples" / "quick.yaml"
 linux_only = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="fork children and PR_SET_PDEATHSIG: Linux")

@@ -28,6 +28,9 @@ from sitl.scenario import default_vehicle_path, scenario_from_mapping
 
 from companion_peers import TIMEOUT_S, Oracle, Vehicle, sample
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 COMPANION = "import sys; from aismc_sitl.companion import main; sys.exit(main(sys.argv[1:]))"

@@ -57,7 +57,8 @@ from aismc_sitl.children import Child  # noqa: E402
 from aismc_sitl.launcher import ChildFailed, _read_optional  # noqa: E402
 from sitl.runner import read_timeseries  # noqa: E402
 
-pytestmark = pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals, /proc and PR_SET_PDEATHSIG: Linux")
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not sys.platform.startswith("linux"), reason="signals, /proc and PR_SET_PDEATHSIG: Linux")]
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"

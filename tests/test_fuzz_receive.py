@@ -53,6 +53,9 @@ from sitl.runner import resolve_spec  # noqa: E402
 
 from companion_peers import TIMEOUT_S, Oracle, Vehicle, sample  # noqa: E402
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 

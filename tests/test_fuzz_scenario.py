@@ -309,6 +309,7 @@ class Tally:
 # Random documents
 
 
+@pytest.mark.slow
 def test_random_documents(tree: Path) -> None:
     """400 random YAML documents (random nesting, schema and random keys, hostile scalars)."""
     tally = Tally("random_documents")
@@ -468,6 +469,7 @@ def _finish_text(draw, doc: Any, canary: Path) -> str:
 REAL_DOCS = {p: yaml.safe_load(p.read_text()) for p in REAL_FILES}
 
 
+@pytest.mark.slow
 def test_mutated_scenarios(tree: Path) -> None:
     """700 mutations of the 16 committed scenario files (paper, link, examples)."""
     tally = Tally("scenario_mutations")
@@ -487,6 +489,7 @@ def test_mutated_scenarios(tree: Path) -> None:
     assert not canary.exists(), "a YAML tag ran code"
 
 
+@pytest.mark.slow
 def test_mutated_vehicle_and_gains_files(tree: Path) -> None:
     """300 mutations of the vehicle file and of a gains file, read through a valid scenario."""
     tally = Tally("vehicle_and_gains_mutations")
@@ -768,7 +771,8 @@ def _python_files() -> list[Path]:
     skip = {".venv", "venv", ".git", "build", "node_modules", "__pycache__", ".hypothesis", ".pytest_cache"}
     files = []
     for folder, dirs, names in os.walk(REPO):
-        dirs[:] = [d for d in dirs if d not in skip and not d.endswith(".egg-info")]
+        dirs[:] = [d for d in dirs if d not in skip and not d.endswith(".egg-info")
+                   and not (Path(folder) / d / "pyvenv.cfg").exists()]  # any virtualenv (CI's: .ci/venvs/...)
         files += [Path(folder) / n for n in names if n.endswith(".py")]
     return sorted(files)
 

@@ -30,6 +30,9 @@ import pytest
 from aismc_sitl import ExitStatus, run_scenario
 from sitl.runner import read_timeseries, resolve_spec, run_inprocess
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 S2 = REPO / "scenarios" / "paper" / "scenario2-disturbance-uncertainty.yaml"

@@ -39,6 +39,9 @@ from aismc_sitl import ExitStatus, run_scenario
 from aismc_sitl.launcher import free_udp_port
 from sitl.runner import read_timeseries
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 S1 = REPO / "scenarios" / "paper" / "scenario1-nominal.yaml"
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"

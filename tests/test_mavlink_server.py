@@ -30,6 +30,9 @@ import numpy as np
 import pytest
 from pymavlink import mavutil
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 TIMEOUT_S = 10.0  # bound of every single wait (the server's start-up included)

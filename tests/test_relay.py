@@ -31,6 +31,9 @@ from aismc_sitl.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, Rel
 from sitl.runner import derived_seeds  # noqa: E402
 from sitl.scenario import scenario_from_mapping  # noqa: E402
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
 CLI = [sys.executable, "-m", "aismc_sitl.cli"]

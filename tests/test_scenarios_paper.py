@@ -108,6 +108,7 @@ def noisy_runs():
     return {c: run_scenario(NOISY, controller=c) for c in ("aismc:robust", "aismc")}
 
 
+@pytest.mark.slow
 def test_robust_preset_bounded_for_300s_with_noise(noisy_runs):
     result = noisy_runs["aismc:robust"]
     assert result.status is ExitStatus.COMPLETED, result.message

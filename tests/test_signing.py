@@ -21,6 +21,9 @@ from aismc_sitl.launcher import free_udp_port
 os.environ["MAVLINK20"] = "1"
 from pymavlink import mavutil  # noqa: E402
 
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
+
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "scenarios" / "examples" / "quick.yaml"
 

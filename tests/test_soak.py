@@ -43,7 +43,8 @@ LOSS = {"link.both.loss.kind": "bernoulli", "link.both.loss.rate": 0.1}
 CHILDREN = ("flight model", "companion")
 MIB = 1024 * 1024
 
-pytestmark = pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/<pid>/status and fd")
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = [pytest.mark.slow, pytest.mark.skipif(not Path("/proc/self/status").exists(), reason="reads /proc/<pid>/status and fd")]
 
 
 def rss_bytes(pid: int) -> int:

@@ -316,6 +316,7 @@ def test_point_over_its_timeout_is_recorded_timeout(tmp_path):
     assert time.monotonic() - t0 < 20
 
 
+@pytest.mark.slow
 def test_hung_point_is_stopped_from_outside_and_the_others_complete(tmp_path):
     spec = _grid(axes=(), controllers=("pid",), seeds=(0, 1, 2), point_timeout_s=0.5)
     result = run_sweep(spec, tmp_path, workers=2, plots=False, point_fn=_hang_on_seed_1)
@@ -324,6 +325,7 @@ def test_hung_point_is_stopped_from_outside_and_the_others_complete(tmp_path):
     assert "the worker running it was stopped" in result.row("p0001")["reason"]
 
 
+@pytest.mark.slow
 def test_dask_scheduler_runs_the_sweep(tmp_path):
     distributed = pytest.importorskip("distributed", reason="the cluster extra (distributed) is not installed")
     with distributed.LocalCluster(n_workers=2, processes=True, threads_per_worker=1, dashboard_address=None) as cluster:

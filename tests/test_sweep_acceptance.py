@@ -10,9 +10,13 @@ import csv
 from pathlib import Path
 
 import numpy as np
+import pytest
 
 from sitl.runner import read_timeseries
 from aismc_sitl.sweep import SweepSpec, run_sweep
+
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 LATENCIES_S = (0.0, 0.01, 0.02, 0.04, 0.08)
