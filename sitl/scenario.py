@@ -159,7 +159,6 @@ class _StrictLoader(_SafeLoader):  # type: ignore[misc, valid-type]
                 None, None, f"cannot read {shown} as {node.tag} ({type(exc).__name__})", node.start_mark
             ) from None
 
-
     def get_single_node(self) -> yaml.Node | None:
         """The document's node graph, refused past :data:`YAML_LIMITS` before anything is constructed."""
         node = super().get_single_node()
