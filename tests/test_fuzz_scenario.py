@@ -16,11 +16,14 @@ Inputs:
   list entries, wrong types, NaN / inf / huge / denormal / negative / zero numbers, numeric strings,
   unknown and renamed keys, then optionally truncated text or a value replaced by a YAML tag
   (``!!python/object/apply:os.system`` and friends, which must be refused without running anything);
-* mutations of the vehicle and gains files a scenario reads, and random ``--set`` overrides.
+* mutations of the vehicle and gains files a scenario reads, and random ``--set`` overrides;
+* alias bombs ("billion laughs": nested anchors up to 12**12 leaves) in a gain, anywhere in the file, or
+  as a ``--set`` value, with and without other overrides: refused at their line and column, in bounded
+  CPU time. Every refusal is one line of readable length (quoted values are cut).
 
 Budget: every hypothesis run is derandomized (same inputs on every run, CI reproducible), has no
 deadline and no example database. Each test asserts how many inputs it tried (``MIN_TRIED``) and prints
-it (``pytest -s``). Total: 2,100 inputs, ~15 s on an idle 2-core machine (~25 s when it is loaded).
+it (``pytest -s``). Total: 2,180 inputs, ~15 s on an idle 2-core machine (~25 s when it is loaded).
 """
 
 from __future__ import annotations
