@@ -16,11 +16,19 @@ def clipped(value: Any, limit: int = 60) -> str:
     return text if len(text) <= limit else f"{text[:limit - 3]}... ({len(text):,} characters)"
 
 
+def _printable(text: str) -> str:
+    """``text`` with every non-printable character escaped (a key ``"\\n"`` or ``"\\x00"``): one line."""
+    if text.isprintable():
+        return text
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
 class ScenarioError(ValueError):
     """A scenario, vehicle or gains file is invalid.
 
     The message always names the file, the field path inside it and what was expected, e.g.
-    ``scenarios/x.yaml: faults[0].rotor: expected an integer 1..4, got 5``.
+    ``scenarios/x.yaml: faults[0].rotor: expected an integer 1..4, got 5``, on one line (non-printable
+    characters escaped; ``source``, ``path`` and ``problem`` keep them as they are).
     """
 
     def __init__(self, source: str, path: str, problem: str):
@@ -30,4 +38,4 @@ class ScenarioError(ValueError):
             problem = f"{problem[:MAX_PROBLEM_CHARS - 40]}... ({len(problem):,} characters)"
         self.problem = problem
         where = f"{source}: {path}" if path else source
-        super().__init__(f"{where}: {problem}")
+        super().__init__(_printable(f"{where}: {problem}"))

@@ -153,11 +153,16 @@ def check_outcome(call, texts: Mapping[str, str]) -> str:
     return "ok"
 
 
+def _escaped(text: str) -> str:
+    """How a message shows ``text``: every non-printable character (a key ``"\\n"``) escaped, so it stays one line."""
+    return "".join(c if c.isprintable() else c.encode("unicode_escape").decode("ascii") for c in text)
+
+
 def check_refusal(exc: ScenarioError, texts: Mapping[str, str]) -> str:
     """Assert ``exc`` names its file and a field of it (or is a file-level problem); returns "refused"."""
     msg = str(exc)
     where = f"{exc.source}: {exc.path}: " if exc.path else f"{exc.source}: "
-    assert msg.startswith(where), msg
+    assert msg.startswith(_escaped(where)), msg
     assert "\n" not in msg and len(exc.problem) <= MAX_PROBLEM_CHARS, f"{len(msg)} characters: {msg[:300]!r}"
     assert exc.source, msg
     parsed, doc = doc_of(exc.source, texts)
@@ -554,14 +559,14 @@ def test_random_overrides() -> None:
         try:
             key, parsed = parse_override(f"{path}={value}")
         except ScenarioError as exc:
-            assert exc.source == "<override>" and str(exc).startswith(f"<override>: {exc.path}: ")
+            assert exc.source == "<override>" and str(exc).startswith(_escaped(f"<override>: {exc.path}: "))
             tally.add("refused")
             return
         try:
             spec = load_scenario(original, {key: parsed})
         except ScenarioError as exc:
             msg = str(exc)
-            assert msg.startswith(f"{exc.source}: {exc.path}: " if exc.path else f"{exc.source}: "), msg
+            assert msg.startswith(_escaped(f"{exc.source}: {exc.path}: " if exc.path else f"{exc.source}: ")), msg
             assert exc.source == str(original) or Path(exc.source).is_file(), msg
             assert exc.path, msg  # the committed file is fine: every refusal is about a field
             tally.add("refused")

@@ -612,3 +612,11 @@ def test_a_quoted_value_is_cut_to_a_readable_length(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(write_yaml(tmp_path, MINIMAL), {"seed": "y" * 100_000})
     assert "set by override seed='yyy" in str(info.value) and len(str(info.value)) < len(str(source)) + 300
+
+
+def test_a_key_with_a_line_break_is_named_on_one_line(tmp_path: Path) -> None:
+    """Found by tests/test_fuzz_scenario.py (``{"\\n": null}``): the message escapes it instead of breaking."""
+    source = write_yaml(tmp_path, {**MINIMAL, "a\nb\x00": None})
+    with pytest.raises(ScenarioError) as info:
+        load_scenario(source)
+    assert info.value.path == "a\nb\x00" and str(info.value).startswith(f"{source}: a\\nb\\x00: unknown scenario key")
