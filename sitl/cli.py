@@ -142,6 +142,7 @@ def cmd_compare(args: argparse.Namespace) -> int:
         transport=args.transport,
         plots=not args.no_plots,
         on_run=_progress_factory(not args.quiet),
+        overrides=_parse_overrides(args.set),
         **_transport_options(args),
     )
     print(format_table_ii(results))
@@ -153,7 +154,28 @@ def cmd_compare(args: argparse.Namespace) -> int:
         if have_matplotlib():
             print(f"plots: {out}/<scenario>/attitude.png, controls.png, estimates.png")
         else:
-            print("plots skipped: install the plot extra (pip install -e '.[plot]') for PNG figures")
+            print("plots skipped: install the plot extra (pip install 'aismc-sitl[plot]') for PNG figures")
+    return EXIT_OK
+
+
+def cmd_scenarios(args: argparse.Namespace) -> int:
+    from .catalog import entries
+
+    listed = entries()
+    width = max(len(e.name) for e in listed) + 4
+    for e in listed:
+        indent = "  " if "/" in e.name else ""
+        print(f"{indent}{e.name:{width - len(indent)}}{e.description}".rstrip())
+    return EXIT_OK
+
+
+def cmd_init(args: argparse.Namespace) -> int:
+    from .catalog import init_set
+
+    written = init_set(args.dir, args.sets or None, force=args.force)
+    print(f"wrote {len(written)} files under {args.dir}; run them from there, e.g.:")
+    first = next(p for p in written if p.parent.name not in ("vehicles", "gains"))
+    print(f"  aismc-sitl run {first}")
     return EXIT_OK
 
 
@@ -178,7 +200,7 @@ def build_parser() -> argparse.ArgumentParser:
     sub = parser.add_subparsers(dest="command", required=True)
 
     p = sub.add_parser("run", help="run one scenario", formatter_class=fmt)
-    p.add_argument("scenario", help="scenario YAML file")
+    p.add_argument("scenario", help="scenario YAML file or built-in name (see `aismc-sitl scenarios`)")
     p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, smc); default: the scenario's")
     p.add_argument("--out", help="output folder (default: runs/<scenario file stem>)")
     p.add_argument("--seed", type=int, help="replace the scenario's seed")
@@ -191,13 +213,26 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("compare", help="run scenarios with several controllers and print a Table II-like comparison",
                        formatter_class=fmt)
-    p.add_argument("scenarios", help="scenario YAML file or a directory of them")
+    p.add_argument("scenarios", help="scenario YAML file, a directory of them, or a built-in set or scenario name")
     p.add_argument("--controllers", nargs="+", default=list(DEFAULT_CONTROLLERS), help="NAME or NAME:PRESET each")
     p.add_argument("--out", default="runs/compare", help="output folder")
+    p.add_argument("--set", action="append", metavar="PATH=VALUE",
+                   help="override a field of every scenario before validation, e.g. --set duration_s=2; repeatable")
     _add_transport(p, "mavlink")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_compare)
+
+    p = sub.add_parser("scenarios", formatter_class=fmt,
+                       help="list the built-in scenario sets and scenarios (usable by name from any folder)")
+    p.set_defaults(func=cmd_scenarios)
+
+    p = sub.add_parser("init", formatter_class=fmt,
+                       help="copy built-in scenario sets, with their vehicle and gains files, into a folder to edit")
+    p.add_argument("dir", metavar="DIR", help="folder to write into (created if missing)")
+    p.add_argument("sets", metavar="SET", nargs="*", help="built-in sets to copy (default: all)")
+    p.add_argument("--force", action="store_true", help="overwrite files that exist")
+    p.set_defaults(func=cmd_init)
 
     p = sub.add_parser("merge", formatter_class=fmt,
                        help="merge a MAVLink run's logs into timeseries.csv and summary.json (its launcher died first)")

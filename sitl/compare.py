@@ -9,10 +9,11 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from controller.types import AXES
 
+from .catalog import resolve_scenario
 from .runner import RunResult, run_scenario
 from .scenario import load_scenario
 
@@ -22,8 +23,8 @@ DEFAULT_CONTROLLERS = ("aismc", "aismc:robust", "pid", "smc")
 
 
 def scenario_files(path: str | Path) -> list[Path]:
-    """A scenario file, or every ``*.yaml`` in a directory (sorted)."""
-    p = Path(path)
+    """A scenario file, or every ``*.yaml`` in a directory (sorted); a ``str`` may be a built-in name."""
+    p = resolve_scenario(path)
     if p.is_dir():
         files = sorted(p.glob("*.yaml"))
         if not files:
@@ -39,15 +40,16 @@ def compare(
     transport: str = "mavlink",
     plots: bool = True,
     on_run: Callable[[str, str], Callable[[float], None] | None] | None = None,
+    overrides: Mapping[str, Any] | None = None,
     **transport_options: Any,
 ) -> list[RunResult]:
     """Run every scenario with every controller (``NAME`` or ``NAME:PRESET``); see the module docstring.
 
-    Every scenario file is validated before the first run starts. ``on_run(scenario, controller)`` may
-    return a progress callback for that run.
+    Every scenario file is validated, with ``overrides`` (dotted paths, as ``run --set``) applied to each,
+    before the first run starts. ``on_run(scenario, controller)`` may return a progress callback for that run.
     """
     files = scenario_files(scenarios) if isinstance(scenarios, (str, Path)) else [Path(s) for s in scenarios]
-    specs = [load_scenario(f) for f in files]  # validate everything first
+    specs = [load_scenario(f, overrides) for f in files]  # validate everything first
     results: list[RunResult] = []
     for spec in specs:
         for ctrl in controllers:

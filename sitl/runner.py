@@ -160,7 +160,7 @@ def resolve_spec(
         spec = load_scenario(scenario, overrides)
     if controller is not None:
         name, _, preset = controller.partition(":")
-        spec = _replace(spec, controller=controller_spec(name, preset or "paper"))
+        spec = _replace(spec, controller=controller_spec(name, preset or "paper", gains_dir=spec.gains_dir))
     if seed is not None:
         spec = _replace(spec, seed=int(seed))
     return spec

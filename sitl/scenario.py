@@ -11,9 +11,11 @@ Every bad input raises :class:`sitl.errors.ScenarioError` whose one-line message
 field path inside it (``faults[0].rotor``, ``reference.roll[1].bandwidth_rad_s``,
 ``controller.gains.K``) and what was expected. OS errors and YAML syntax errors are wrapped too.
 
-Relative paths (``vehicle: ../vehicles/x.yaml``) are resolved against the scenario file's folder.
-Defaults are the :mod:`sitl.spec` dataclass defaults; the loader adds only one of its own, the
-vehicle (:func:`default_vehicle_path`), because :class:`ScenarioSpec` has no default vehicle.
+Relative paths (``vehicle: ../vehicles/x.yaml``, ``gains_dir: ../gains``) are resolved against the
+scenario file's folder; ``vehicle: paper-quad`` names a built-in vehicle, and a scenario argument may be
+a built-in name (``paper/scenario1-nominal``): :mod:`sitl.catalog` tells names from paths and holds the
+built-in data. Defaults are the :mod:`sitl.spec` dataclass defaults; the loader adds only one of its own,
+the vehicle (:func:`default_vehicle_path`), because :class:`ScenarioSpec` has no default vehicle.
 
 Adding a top-level section (say ``mavlink``) takes a field on :class:`ScenarioSpec` and one entry in
 :data:`SCENARIO_KEYS` built from the schema nodes below (:class:`Record`, :class:`Number`, ...);
@@ -53,6 +55,7 @@ from mavlink_bridge.link import (
     Outage,
 )
 
+from . import catalog
 from .errors import ScenarioError
 from .spec import (
     CLOCK_MODES,
@@ -93,17 +96,14 @@ __all__ = [
     "Nullable",
 ]
 
-_REPO_ROOT = Path(__file__).resolve().parents[1]
-
-
 def default_gains_dir() -> Path:
-    """``<repo>/scenarios/gains``: where ``<controller>.yaml`` gains files live."""
-    return _REPO_ROOT / "scenarios" / "gains"
+    """The built-in gains folder (:func:`sitl.catalog.gains_dir`): ``<controller>.yaml`` files."""
+    return catalog.gains_dir()
 
 
 def default_vehicle_path() -> Path:
-    """``<repo>/scenarios/vehicles/paper-quad.yaml``: the vehicle of a scenario that names none."""
-    return _REPO_ROOT / "scenarios" / "vehicles" / "paper-quad.yaml"
+    """The built-in vehicle of a scenario that names none (:func:`sitl.catalog.default_vehicle_path`)."""
+    return catalog.default_vehicle_path()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -612,7 +612,7 @@ _SIGNAL_TERM = Tagged({name: _signal_record(cls) for name, cls in SIGNALS.items(
 
 
 class _VehicleNode(Node):
-    """A path to a vehicle file (relative to the scenario's folder) or an inline mapping of it."""
+    """A vehicle file (a path relative to the scenario's folder, or a built-in name) or an inline mapping."""
 
     def _load(self, file: Path, ctx: _Context) -> VehicleParams:
         name = _display(file)
@@ -620,11 +620,16 @@ class _VehicleNode(Node):
 
     def build(self, value: Any, path: str, ctx: _Context) -> VehicleParams:
         if isinstance(value, str):
-            file = Path(os.path.normpath(ctx.base_dir / value))
             try:
+                if catalog.is_path_text(value):
+                    file = Path(os.path.normpath(ctx.base_dir / value))
+                else:  # a built-in name, or a file there named without a suffix
+                    file = Path(os.path.normpath(catalog.resolve_vehicle(value, ctx.base_dir)))
                 found = file.is_file()
             except OSError as exc:  # e.g. ENAMETOOLONG (is_file swallows only "not found" errors)
                 raise ScenarioError(ctx.source, path, f"cannot use this vehicle file path: {exc.strerror or exc}") from None
+            except ScenarioError as exc:
+                raise ScenarioError(ctx.source, path, f"vehicle {value!r}: {exc.problem}") from None
             if not found:
                 raise ScenarioError(
                     ctx.source,
@@ -651,6 +656,32 @@ class _VehicleNode(Node):
     def expected_children(self, raw: Any) -> str:
         where = "not in the file (the default vehicle file applies)" if raw is None else "a file path here"
         return f"the vehicle is {where}: override `vehicle` as a whole, or write it inline"
+
+
+class _GainsDirNode(Node):
+    """``gains_dir``: the folder of the ``<controller>.yaml`` gains files, relative to the scenario's folder.
+
+    Absent: the loader's ``gains_dir`` argument, else the built-in gains (the field is then None). Built
+    before ``controller``, which reads it, and kept on the spec so that ``--controller`` reads it too.
+    """
+
+    def build(self, value: Any, path: str, ctx: _Context) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise ScenarioError(ctx.source, path, f"expected a folder path, got {_got(value)}")
+        folder = Path(os.path.normpath(ctx.base_dir / os.path.expanduser(value)))
+        try:
+            found = folder.is_dir()
+        except OSError as exc:
+            raise ScenarioError(ctx.source, path, f"cannot use this folder path: {exc.strerror or exc}") from None
+        if not found:
+            raise ScenarioError(
+                ctx.source, path, f"gains folder {_display(folder)} not found (paths are relative to the scenario's folder)"
+            )
+        ctx.gains_dir = folder
+        return str(folder.resolve())
+
+    def absent(self, path: str, ctx: _Context) -> Any:
+        return _OMIT if ctx.gains_dir == default_gains_dir() else str(Path(ctx.gains_dir).resolve())
 
 
 class _RotorSpeed(Number):
@@ -998,6 +1029,7 @@ SCENARIO_KEYS: dict[str, Node] = {
     "name": Text(nonempty=True),
     "description": Text(),
     "vehicle": _VehicleNode(),
+    "gains_dir": _GainsDirNode(),  # before ``controller``, which reads it
     "duration_s": Number(gt=0.0),
     "physics_dt_s": Number(gt=0.0),
     "control_rate_hz": Number(gt=0.0),
@@ -1282,9 +1314,13 @@ def load_scenario(
 ) -> ScenarioSpec:
     """Read and validate the scenario file ``path``; see :func:`scenario_from_mapping` for ``overrides``.
 
-    Raises :class:`ScenarioError` (never ``FileNotFoundError`` or ``yaml.YAMLError``) for a missing or
-    unreadable file, malformed YAML, or any invalid value.
+    ``path`` given as a ``str`` may also be a built-in scenario's name (``paper/scenario1-nominal``; the
+    rules are in :mod:`sitl.catalog`). Raises :class:`ScenarioError` (never ``FileNotFoundError`` or
+    ``yaml.YAMLError``) for a missing or unreadable file, malformed YAML, or any invalid value.
     """
     source = os.fspath(path)
-    data = load_yaml(path, source)
-    return scenario_from_mapping(data, source, Path(path).parent, overrides, gains_dir=gains_dir)
+    file = catalog.resolve_scenario(path)
+    if file.is_dir():
+        raise ScenarioError(source, "", "is a directory, expected a YAML file (compare runs every scenario in a directory or set)")
+    data = load_yaml(file, source)
+    return scenario_from_mapping(data, source, file.parent, overrides, gains_dir=gains_dir)

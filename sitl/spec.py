@@ -163,6 +163,7 @@ class ScenarioSpec:
     clock: str = "lockstep"  # used by the MAVLink loop; the in-process loop is always sim-timed
     divergence_limit_rad: float = 1.4  # |roll| or |pitch| beyond this (or a non-finite state) = diverged
     link: LinkSpec = LinkSpec()  # MAVLink link impairments per direction (ideal by default)
+    gains_dir: str | None = None  # folder of the gains files (None: the built-in ones); --controller reads it too
     source: str = "<memory>"
 
     @property
