@@ -55,7 +55,8 @@ from mavlink_bridge.link import (
     Outage,
 )
 
-from . import catalog
+from .catalog import gains_dir as _builtin_gains_dir, is_path_text, resolve_scenario, resolve_vehicle
+from .catalog import default_vehicle_path as _builtin_vehicle_path
 from .errors import ScenarioError
 from .spec import (
     CLOCK_MODES,
@@ -98,12 +99,12 @@ __all__ = [
 
 def default_gains_dir() -> Path:
     """The built-in gains folder (:func:`sitl.catalog.gains_dir`): ``<controller>.yaml`` files."""
-    return catalog.gains_dir()
+    return _builtin_gains_dir()
 
 
 def default_vehicle_path() -> Path:
     """The built-in vehicle of a scenario that names none (:func:`sitl.catalog.default_vehicle_path`)."""
-    return catalog.default_vehicle_path()
+    return _builtin_vehicle_path()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -621,10 +622,10 @@ class _VehicleNode(Node):
     def build(self, value: Any, path: str, ctx: _Context) -> VehicleParams:
         if isinstance(value, str):
             try:
-                if catalog.is_path_text(value):
+                if is_path_text(value):
                     file = Path(os.path.normpath(ctx.base_dir / value))
                 else:  # a built-in name, or a file there named without a suffix
-                    file = Path(os.path.normpath(catalog.resolve_vehicle(value, ctx.base_dir)))
+                    file = Path(os.path.normpath(resolve_vehicle(value, ctx.base_dir)))
                 found = file.is_file()
             except OSError as exc:  # e.g. ENAMETOOLONG (is_file swallows only "not found" errors)
                 raise ScenarioError(ctx.source, path, f"cannot use this vehicle file path: {exc.strerror or exc}") from None
@@ -1319,7 +1320,7 @@ def load_scenario(
     ``yaml.YAMLError``) for a missing or unreadable file, malformed YAML, or any invalid value.
     """
     source = os.fspath(path)
-    file = catalog.resolve_scenario(path)
+    file = resolve_scenario(path)
     if file.is_dir():
         raise ScenarioError(source, "", "is a directory, expected a YAML file (compare runs every scenario in a directory or set)")
     data = load_yaml(file, source)

@@ -16,8 +16,8 @@ import pytest
 import yaml
 
 from sitl import catalog
-from sitl.cli import main
-from sitl.compare import compare
+from aismc_sitl.cli import main
+from aismc_sitl.compare import compare
 from sitl.errors import ScenarioError
 from sitl.runner import resolve_spec
 from sitl.scenario import load_scenario
@@ -242,6 +242,8 @@ AUDIT = textwrap.dedent("""
         load_scenario(name)
     for ctrl in ("aismc", "pid", "smc"):
         controller_spec(ctrl)
+    from aismc_sitl.compare import scenario_files
+    assert len(scenario_files("paper")) == 3
     print(json.dumps({"sitl": sitl.__file__, "loaded": len(names), "opened": opened}))
 """)
 
@@ -250,14 +252,14 @@ def test_nothing_is_read_relative_to_the_source_tree(tmp_path):
     """The packages laid out as a wheel installs them (scenarios/ as sitl/builtin), imported from there
     with the clone off sys.path: every built-in loads by name and no file of the clone is opened."""
     site = tmp_path / "site"
-    for pkg in ("sitl", "controller", "mavlink_bridge"):
+    for pkg in ("aismc_sitl", "sitl", "controller", "mavlink_bridge"):
         shutil.copytree(REPO / pkg, site / pkg, ignore=shutil.ignore_patterns("__pycache__"))
     shutil.copytree(REPO / "scenarios", site / "sitl" / "builtin", ignore=shutil.ignore_patterns("__pycache__"))
     work = tmp_path / "work"
     work.mkdir()
     env = {k: v for k, v in os.environ.items() if k != "PYTHONPATH"}
     env["PYTHONPATH"] = str(site)
-    watched = [str(REPO / d) + os.sep for d in ("sitl", "controller", "mavlink_bridge", "scenarios")]
+    watched = [str(REPO / d) + os.sep for d in ("aismc_sitl", "sitl", "controller", "mavlink_bridge", "scenarios")]
     proc = subprocess.run([sys.executable, "-c", AUDIT, *watched], cwd=work, env=env,
                           capture_output=True, text=True, timeout=120)
     assert proc.returncode == 0, proc.stderr
