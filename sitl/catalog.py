@@ -78,7 +78,12 @@ def builtin_root() -> Path:
     Raises :class:`ScenarioError` when the package is not on the file system (a zipped install), since
     scenario files name their vehicle by a relative path.
     """
-    root = resources.files(BUILTIN_PACKAGE)
+    try:
+        root = resources.files(BUILTIN_PACKAGE)
+    except ModuleNotFoundError:  # a clone put on sys.path by hand: scenarios/ is not mapped to sitl.builtin
+        raise ScenarioError(
+            BUILTIN_PACKAGE, "", "the built-in data is not installed; install the package (in a clone: pip install -e .)"
+        ) from None
     if not isinstance(root, Path):
         raise ScenarioError(BUILTIN_PACKAGE, "", f"the built-in data must be installed as files, found {root!r}")
     return root
