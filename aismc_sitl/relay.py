@@ -67,6 +67,7 @@ from mavlink_bridge.events import emit
 from mavlink_bridge.link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary, link_to_dict
 from mavlink_bridge.signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
+from sitl.catalog import is_path_text, resolve_scenario
 from sitl.errors import ScenarioError
 from sitl.runner import derived_seeds
 from sitl.scenario import SCENARIO_KEYS, link_from_mapping, load_yaml
@@ -184,13 +185,19 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
     The file holds a link section exactly as a scenario's ``link:`` (``{preset: NAME, both: {...}, up:
     {...}, down: {...}}``, DirectionSpec field names), either at its top level or under a ``link:`` key
     (so a scenario file can be given; only its ``link`` section is read). It is validated and merged by
-    the scenario loader, so the rules and the messages are the scenario's. Raises :class:`RelayError`
-    naming the value, the file and the key.
+    the scenario loader, so the rules and the messages are the scenario's. A built-in scenario's name
+    (``link/latency-20ms``) stands for its file. Raises :class:`RelayError` naming the value, the file
+    and the key.
     """
     text = os.fspath(value)
     if text in PRESETS:
         return PRESETS[text]
     path = Path(text)
+    if not path.is_file() and not is_path_text(text):
+        try:
+            path = resolve_scenario(text)
+        except ScenarioError:
+            pass  # the message below names the value
     if not path.is_file():
         what = " (it is a directory)" if path.is_dir() else ""
         raise RelayError(f"--link {text!r}: neither a link preset ({', '.join(PRESETS)}) nor a YAML file{what}")

@@ -198,6 +198,14 @@ def test_load_link_preset_and_file_forms_agree_with_the_scenario_loader(tmp_path
     assert expected.down.per_message["ATTITUDE"].duplicate_p == 0.1
 
 
+def test_load_link_takes_a_builtin_scenario_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no scenarios/ folder here: the name is the built-in's
+    assert load_link("link/latency-20ms") == load_link(str(REPO / "scenarios" / "link" / "latency-20ms.yaml"))
+    assert load_link("link/latency-20ms").up.latency_s == 0.02
+    with pytest.raises(RelayError, match="neither a link preset"):
+        load_link("link/latency-21ms")
+
+
 @pytest.mark.parametrize(
     "text, match",
     [
