@@ -123,17 +123,13 @@ def _description(path: Path) -> str:
 
 def entries() -> list[Entry]:
     """Every built-in set, then its scenarios, in listing order (``aismc-sitl scenarios``)."""
-    root = builtin_root()
-    out = []
-    for set_name, names in scenario_sets().items():
-        out.append(Entry(set_name, root / set_name, f"{len(names)} scenarios"))
-        out.extend(Entry(f"{set_name}/{n}", root / set_name / f"{n}.yaml", _description(root / set_name / f"{n}.yaml"))
-                   for n in names)
-    return out
+    sets = scenario_sets()
+    return [Entry(name, path, f"{len(sets[name])} scenarios" if name in sets else _description(path))
+            for name, path in _scenario_names().items()]
 
 
 def _scenario_names() -> dict[str, Path]:
-    """``{name: file or folder}`` of every built-in set and scenario."""
+    """``{name: file or folder}`` of every built-in set and scenario, each set before its scenarios."""
     root = builtin_root()
     names: dict[str, Path] = {}
     for set_name, scenarios in scenario_sets().items():
@@ -169,6 +165,13 @@ def _close(text: str, names: Iterable[str]) -> str:
 
 def _resolve(text: str, base_dir: Path, builtins: dict[str, Path], what: str, listing: str) -> Path:
     """The file or folder ``text`` stands for, by the rules of the module docstring."""
+    try:
+        return _lookup(text, base_dir, builtins, what, listing)
+    except OSError as exc:  # e.g. ENAMETOOLONG, which Path.exists does not swallow
+        raise ScenarioError(text[:80], "", f"cannot use this path: {exc.strerror or exc}") from None
+
+
+def _lookup(text: str, base_dir: Path, builtins: dict[str, Path], what: str, listing: str) -> Path:
     if text.startswith(BUILTIN_PREFIX):
         name = text[len(BUILTIN_PREFIX):]
         if name in builtins:

@@ -267,3 +267,18 @@ def test_nothing_is_read_relative_to_the_source_tree(tmp_path):
     assert Path(report["sitl"]).parent == site / "sitl"
     assert report["loaded"] == len(_names())
     assert report["opened"] == []
+
+
+def test_an_unusable_path_is_a_one_line_error(in_tmp):
+    with pytest.raises(ScenarioError, match="cannot use this path"):
+        load_scenario("x" * 5000)
+
+
+def test_cli_compare_of_a_builtin_name_with_set(in_tmp, capsys):
+    args = ["compare", "examples/quick", "--controllers", "pid", "--transport", "inprocess", "--no-plots", "--quiet",
+            "--set", "duration_s=0.25", "--out", "cmp"]
+    assert main(args) == 0
+    summary = json.loads((in_tmp / "cmp" / "quick" / "pid" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["duration_s"] == 0.25
+    assert main(args[:-4] + ["--set", "duratio_s=1"]) == 2
+    assert "duratio_s" in capsys.readouterr().err
