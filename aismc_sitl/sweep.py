@@ -75,6 +75,7 @@ from controller.types import AXES
 
 from sitl.errors import ScenarioError
 from sitl.runner import ExitStatus
+from sitl.catalog import resolve_scenario
 from sitl.scenario import load_scenario, load_yaml, parse_override
 
 from .api import run_scenario
@@ -271,7 +272,7 @@ def expand(spec: SweepSpec, out_dir: str | Path | None = None) -> list[Point]:
     a point whose overrides are invalid is recorded ``crashed`` when it runs.
     """
 
-    scenario = str(Path(spec.scenario).resolve())
+    scenario = str(resolve_scenario(os.fspath(spec.scenario)).resolve())  # a built-in name: its file
     base = load_scenario(scenario, spec.base_overrides() or None)
     timeout = spec.point_timeout_s or max(DEFAULT_TIMEOUT_MIN_S, DEFAULT_TIMEOUT_PER_SIM_S * base.duration_s)
     combos = list(itertools.product(spec.controllers, *(v for _, v in spec.axes), spec.seeds))
