@@ -528,7 +528,7 @@ class _Companion:
         v = self.spec.vehicle
         rpm_min, rpm_max = v.rotor_min_rpm, v.rotor_max_rpm
 
-        fd = ep.conn.fd if getattr(ep.conn, "fd", None) is not None else ep.conn.port.fileno()
+        fd = ep.fileno()
         poller = select.poll()
         poller.register(fd, select.POLLIN)
         if stop.fd is not None:

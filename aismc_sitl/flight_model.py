@@ -481,28 +481,16 @@ class _Logs:
 
 
 def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
-    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``), counted
-    and logged to the tlog as :meth:`Endpoint.send_many` does it.
+    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``).
 
-    Endpoint has no call for pre-framed bytes: this writes through its socket writer (as ``send_many``
-    does) and its tlog file. The frames keep the sequence numbers they were given when offered to the link,
-    so the receiver's sequence-gap loss detection sees what the link lost.
+    The frames keep the sequence numbers they were given when offered to the link
+    (:meth:`Endpoint.frame`), so the receiver's sequence-gap loss detection sees what the link lost.
     """
-    datagram = b"".join(bufs)
-    if len(datagram) > _DATAGRAM_MAX_BYTES and len(bufs) > 1:  # a backlog of many steps: rare
+    if len(bufs) > 1 and sum(map(len, bufs)) > _DATAGRAM_MAX_BYTES:  # a backlog of many steps: rare
         for chunk in _datagram_chunks(bufs):
-            _send_frames(ep, chunk)
+            ep.write_frames(chunk)
         return
-    try:
-        ep._write(datagram)  # noqa: SLF001 (see the docstring)
-    except OSError as exc:
-        ep.stats[f"send_error_{exc.errno}"] += 1
-        return
-    ep.stats["sent"] += len(bufs)
-    tlog = ep._tlog  # noqa: SLF001 (see the docstring)
-    if tlog is not None:
-        stamp = ep.clock_us().to_bytes(8, "big")
-        tlog.write(stamp + stamp.join(bufs))  # one tlog entry per frame, all with the datagram's time stamp
+    ep.write_frames(bufs)
 
 
 def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
@@ -708,13 +696,7 @@ class _Server:
     def _offer(self, t_s: float, msg: Any, sample: int, usec: int) -> float | None:
         """Frame ``msg`` now (it takes the next sequence number, as if sent) and offer it to the down
         direction at sim time ``t_s``; the link's fate for it (delivery time s, or None if lost)."""
-        ep = self.endpoint
-        mav = ep.mav
-        codec = ep.codec(msg._header.msgId)  # None for STATUSTEXT (char fields): pymavlink's pack
-        buf = codec.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent) if codec is not None else msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        buf = self.endpoint.frame(msg)
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
@@ -853,19 +835,12 @@ class _Server:
         sample = [att, quat]  # ATTITUDE first: a reader that acts on it has the quaternion already
         down = self.down  # None: no link emulation (ideal link, or realtime)
         link = down is not None
-        offer = self._offer
         if link:
-            # The two per-step messages framed inline (what _offer does, minus the lookups per message).
+            frame = ep.frame
             submit = down.submit
             up_pop = self.up.pop_due  # type: ignore[union-attr]
             accept = self._accept_command
-            att_codec = ep.codec(att._header.msgId)
-            quat_codec = ep.codec(quat._header.msgId)
-            inline = att_codec is not None and quat_codec is not None
-            att_pack = att_codec.pack if att_codec is not None else None
-            quat_pack = quat_codec.pack if quat_codec is not None else None
             att_type, quat_type = att.get_type(), quat.get_type()
-            src_system, src_component = mav.srcSystem, mav.srcComponent
         delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
 
         free = False  # lockstep only: True after a timeout, until the peer answers again
@@ -904,20 +879,10 @@ class _Server:
                 # Offer this step's messages to the link at sim time t, release what is due at t in one
                 # datagram; the peer answers the newest ATTITUDE in it if it is newer than every one
                 # delivered before (its rule), so that is the sample to wait for (want = -1: none).
-                if inline:
-                    seq = mav.seq
-                    abuf = att_pack(att, seq, src_system, src_component)
-                    qbuf = quat_pack(quat, (seq + 1) % 256, src_system, src_component)
-                    mav.seq = (seq + 2) % 256
-                    mav.total_packets_sent += 2
-                    alen = len(abuf)
-                    qlen = len(qbuf)
-                    mav.total_bytes_sent += alen + qlen
-                    delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, alen) is None else 1.0
-                    submit(t, (qbuf, -1, -1), quat_type, qlen)  # only the ATTITUDE decides what the peer answers
-                else:
-                    delivered = 0.0 if offer(t, att, k, ms * 1000) is None else 1.0
-                    offer(t, quat, -1, -1)
+                abuf = frame(att)
+                qbuf = frame(quat)
+                delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, len(abuf)) is None else 1.0
+                submit(t, (qbuf, -1, -1), quat_type, len(qbuf))  # only the ATTITUDE decides what the peer answers
                 if k % steps_per_s == 0:
                     self._heartbeat(_MAV_STATE_ACTIVE, t)
                     self._system_time(t)

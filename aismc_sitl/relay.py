@@ -214,11 +214,6 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
 
 
 
-def _fileno(ep: Endpoint) -> int:
-    conn = ep.conn
-    return conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
-
-
 def _quantiles(values: Sequence[float]) -> dict[str, float | int | None]:
     """n, mean, median, p95, p99, max of ``values`` (s); None each when empty."""
     n = len(values)
@@ -271,8 +266,7 @@ class _Path:
         self.received += 1
 
     def has_peer(self) -> bool:
-        conn = self.dst.conn
-        return not (getattr(conn, "udp_server", False) and not conn.clients)
+        return self.dst.has_peer()
 
     def forward(self, t0: float, tlog: Any) -> None:
         """Write every frame due now to ``dst``, joined into datagrams of at most DATAGRAM_MAX_BYTES."""
@@ -442,7 +436,7 @@ class _Relay:
         a, b = self.a, self.b
         assert a is not None and b is not None
         down, up = self.paths
-        by_fd = {_fileno(a): (a, down), _fileno(b): (b, up)}
+        by_fd = {a.fileno(): (a, down), b.fileno(): (b, up)}
         fds = list(by_fd)
         if stop.fd is not None:
             fds.append(stop.fd)

@@ -491,6 +491,46 @@ class Endpoint:
         return out
 
     # -- traffic -------------------------------------------------------------------------------------
+    def fileno(self) -> int:
+        """The socket's file descriptor (for ``select`` beside other descriptors)."""
+        conn = self.conn
+        return conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
+
+    def has_peer(self) -> bool:
+        """False only for a UDP server that has not heard from anyone yet (nowhere to send to)."""
+        conn = self.conn
+        return not (getattr(conn, "udp_server", False) and not conn.clients)
+
+    def frame(self, msg: Any) -> bytes:
+        """``msg`` framed as :meth:`send` would send it, taking the next sequence number, but not sent.
+
+        For a caller that decides later when (or whether) the frame goes out, as a link emulator does:
+        the receiver's sequence-gap loss detection then sees what was never written. Write it with
+        :meth:`write_frames`. The one place besides :meth:`send` where the sequence number moves."""
+        mav = self.conn.mav
+        fast = self._fast and not mav.signing.sign_outgoing and mav.send_callback is None
+        codec = self._codecs_by_class.get(type(msg)) if fast else None
+        buf = codec.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent) if codec is not None else (
+            (self._pack_fast(msg, mav) if fast else None) or msg.pack(mav))
+        mav.seq = (mav.seq + 1) % 256
+        mav.total_packets_sent += 1
+        mav.total_bytes_sent += len(buf)
+        return buf
+
+    def write_frames(self, bufs: list[bytes]) -> None:
+        """Write already framed MAVLink messages (:meth:`frame`) in one write, counted and logged to the tlog
+        like :meth:`send_many` (one tlog entry per frame, all with the write's time stamp)."""
+        try:
+            self._write(b"".join(bufs))
+        except OSError as exc:
+            self.stats[f"send_error_{exc.errno}"] += 1
+            return
+        self.stats["sent"] += len(bufs)
+        tlog = self._tlog
+        if tlog is not None:
+            stamp = _STAMP.pack(self.clock_us())
+            tlog.write(stamp + stamp.join(bufs))
+
     def send(self, msg: Any) -> None:
         """Pack and send ``msg`` (a pymavlink message object); log it to the tlog."""
         mav = self.conn.mav
@@ -519,31 +559,7 @@ class Endpoint:
         cost of a loopback round trip. MAVLink parsers (pymavlink's ``recv_msg``/``parse_buffer``,
         :meth:`poll`) read several frames from one datagram. Each message is logged to the tlog.
         """
-        mav = self.conn.mav
-        fast = self._fast and not mav.signing.sign_outgoing and mav.send_callback is None
-        by_class = self._codecs_by_class
-        bufs = []
-        for msg in msgs:
-            codec = by_class.get(type(msg)) if fast else None
-            if codec is not None:
-                buf = codec.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent)
-            else:
-                buf = (self._pack_fast(msg, mav) if fast else None) or msg.pack(mav)  # seq: mav.seq, as in MAVLink.send
-            mav.seq = (mav.seq + 1) % 256
-            mav.total_packets_sent += 1
-            mav.total_bytes_sent += len(buf)
-            bufs.append(buf)
-        try:
-            self._write(b"".join(bufs))
-        except OSError as exc:
-            self.stats[f"send_error_{exc.errno}"] += 1
-            return
-        self.stats["sent"] += len(msgs)
-        tlog = self._tlog
-        if tlog is not None:
-            stamp = _STAMP.pack(self.clock_us())
-            for buf in bufs:
-                tlog.write(stamp + buf)
+        self.write_frames([self.frame(msg) for msg in msgs])
 
     def poll(self, readable: bool = False) -> list[Any]:
         """Every valid message that has arrived, in order, without blocking. Garbage is counted.
