@@ -34,10 +34,12 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .aismc_derive import AUTO, AUTO_FIELDS, AxisParams, axis_params
+from .authority import VehicleInfo
 from .kinematics import euler_rates, wrap_pi
 from .types import Attitude, AttitudeReference, AxisReference, Torque, ZERO_TORQUE
 
-__all__ = ["AISMCGains", "AISMC"]
+__all__ = ["AISMCGains", "AISMC", "AxisParams", "AUTO", "AUTO_FIELDS"]
 
 Vec3 = tuple[float, float, float]
 _new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
@@ -56,27 +58,38 @@ class AISMCGains:
     lambda2: Vec3  # 1/s^2
     c: Vec3  # 1/s, manifold (8)
     K: Vec3  # reaching gain of V_dot <= -K |sigma|
-    theta_init: Vec5  # initial Theta_hat_0..4 (same on every axis)
-    gamma: Vec5  # adaptation gains gamma_0..4 (the paper gives none)
+    theta_init: Vec5 | str  # initial Theta_hat_0..4 (same on every axis); or 'auto'
+    gamma: Vec5 | str  # adaptation gains gamma_0..4 (the paper gives none); or 'auto'
     switching: str  # 'sign' | 'sat'
-    boundary_layer: Vec3  # eps of sat(sigma/eps), rad/s^2 (only for switching = 'sat')
-    adaptation_dead_zone: Vec3  # adapt only while |sigma| > this, rad/s^2 (0 = always)
-    theta_min: Vec5 | None  # projection bounds on Theta_hat_0..4 (None = unbounded)
-    theta_max: Vec5 | None
+    boundary_layer: Vec3 | str  # eps of sat(sigma/eps), rad/s^2 (only for switching = 'sat'); or 'auto'
+    adaptation_dead_zone: Vec3 | str  # adapt only while |sigma| > this, rad/s^2 (0 = always); or 'auto'
+    theta_min: Vec5 | None | str  # projection bounds on Theta_hat_0..4 (None = unbounded); or 'auto'
+    theta_max: Vec5 | None | str
     leakage: float  # sigma-modification rate on Theta_hat_1..4 toward theta_init, 1/s (0 = none)
     accel_estimate: str  # 'model' | 'derivative'
     accel_filter_hz: float  # cut-off of the 'derivative' estimate
     law: str  # 'corrected' | 'printed'
     max_dt_s: float  # longer sample gaps are integrated as this long
+    adaptation_time_s: float  # T of the 'auto' adaptation gains (controller.aismc_derive); unused otherwise
 
     def __post_init__(self) -> None:
         for name in ("lambda1", "lambda2", "c", "K", "boundary_layer", "adaptation_dead_zone"):
-            _check_vec(name, getattr(self, name), 3, allow_zero=name in ("adaptation_dead_zone", "K"))
+            if getattr(self, name) != AUTO:
+                _check_vec(name, getattr(self, name), 3, allow_zero=name in ("adaptation_dead_zone", "K"))
         for name in ("theta_init", "gamma"):
-            _check_vec(name, getattr(self, name), 5, allow_zero=True)
+            if getattr(self, name) != AUTO:
+                _check_vec(name, getattr(self, name), 5, allow_zero=True)
+        if (self.theta_min == AUTO) != (self.theta_max == AUTO):
+            raise ValueError("theta_min and theta_max: both 'auto' or neither")
         if (self.theta_min is None) != (self.theta_max is None):
             raise ValueError("theta_min and theta_max: give both or neither")
-        if self.theta_min is not None and self.theta_max is not None:
+        if not (self.adaptation_time_s > 0.0 and math.isfinite(self.adaptation_time_s)):
+            raise ValueError(f"adaptation_time_s: expected a positive number, got {self.adaptation_time_s!r}")
+        for name in AUTO_FIELDS:
+            value = getattr(self, name)
+            if isinstance(value, str) and value != AUTO:
+                raise ValueError(f"{name}: expected numbers or 'auto', got {value!r}")
+        if self.theta_min is not None and self.theta_max is not None and self.theta_min != AUTO:
             _check_vec("theta_min", self.theta_min, 5, allow_zero=True, allow_negative=True)
             _check_vec("theta_max", self.theta_max, 5, allow_zero=True)
             if any(lo > hi for lo, hi in zip(self.theta_min, self.theta_max)):
@@ -117,20 +130,20 @@ class _Axis:
         "_exp_dt", "_alpha", "_v_gain",
     )
 
-    def __init__(self, g: AISMCGains, i: int, inertia: float, wrap: bool):
+    def __init__(self, g: AISMCGains, i: int, inertia: float, wrap: bool, p: AxisParams):
         self.l1, self.l2, self.c, self.K = g.lambda1[i], g.lambda2[i], g.c[i], g.K[i]
         self.a = self.l1 + self.c
         # Constant products of the law, formed once (the same products, so the same bits, as inline):
         self.beta_e_dot = self.l2 + self.c * self.l1  # beta = ... - (lambda2 + c lambda1) e_dot - c lambda2 e
         self.beta_e = self.c * self.l2
-        self.gamma3_a = g.gamma[3] * self.a  # Theta{3,4}_hat_dot = gamma{3,4} a |sigma|
-        self.gamma4_a = g.gamma[4] * self.a
+        self.gamma3_a = p.gamma[3] * self.a  # Theta{3,4}_hat_dot = gamma{3,4} a |sigma|
+        self.gamma4_a = p.gamma[4] * self.a
         self.inertia = inertia
-        self.eps = g.boundary_layer[i]
-        self.dz = g.adaptation_dead_zone[i]
-        self.gamma = g.gamma
-        self.theta_init = g.theta_init
-        self.tmin, self.tmax = g.theta_min, g.theta_max
+        self.eps = p.boundary_layer
+        self.dz = p.dead_zone
+        self.gamma = p.gamma
+        self.theta_init = p.theta_init
+        self.tmin, self.tmax = p.theta_min, p.theta_max
         self.leak = g.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
@@ -286,18 +299,25 @@ class _Axis:
 
 
 class AISMC:
-    """The paper's AISMC on three axes. ``inertia_kg_m2`` is the controller's nominal (Jx, Jy, Jz)."""
+    """The paper's AISMC on three axes. ``inertia_kg_m2`` is the controller's nominal (Jx, Jy, Jz).
+
+    ``vehicle`` (a :class:`~controller.authority.VehicleInfo`) is needed only when a gains field is
+    ``'auto'``; those fields are then derived per axis by :func:`controller.aismc_derive.axis_params`, and
+    ``derived`` records every derived value (field -> per-axis values); it is empty otherwise.
+    """
 
     name = "aismc"
 
-    def __init__(self, gains: AISMCGains, inertia_kg_m2: Vec3):
+    def __init__(self, gains: AISMCGains, inertia_kg_m2: Vec3, vehicle: VehicleInfo | None = None):
         self.gains = gains
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self._max_dt = gains.max_dt_s
+        params, self.derived = axis_params(gains, self.inertia, vehicle)
+        self.axis_params = params  # what each axis runs with (explicit gains and derived values)
         self._axes = (
-            _Axis(gains, 0, self.inertia[0], wrap=False),
-            _Axis(gains, 1, self.inertia[1], wrap=False),
-            _Axis(gains, 2, self.inertia[2], wrap=True),
+            _Axis(gains, 0, self.inertia[0], wrap=False, p=params[0]),
+            _Axis(gains, 1, self.inertia[1], wrap=False, p=params[1]),
+            _Axis(gains, 2, self.inertia[2], wrap=True, p=params[2]),
         )
         self._tel_keys = tuple(
             f"{name}_{axis}" for axis in ("roll", "pitch", "yaw")

@@ -46,7 +46,7 @@ class PID:
 
     name = "pid"
 
-    def __init__(self, gains: PIDGains, inertia_kg_m2: Vec3 | None = None):
+    def __init__(self, gains: PIDGains, inertia_kg_m2: Vec3 | None = None, vehicle: object = None):
         self.gains = gains
         self.reset()
 

@@ -7,8 +7,12 @@ import math
 from typing import Any, Mapping
 
 from .aismc import AISMC, AISMCGains
+from .authority import VehicleInfo
 from .pid import PID, PIDGains
+from .px4 import PX4, PX4Gains
 from .smc import SMC, SMCGains
+from .smc_bl import SMCBL, SMCBLGains
+from .stsmc import STSMC, STSMCGains
 from .types import AttitudeController
 
 __all__ = ["CONTROLLER_NAMES", "gains_from_mapping", "make_controller"]
@@ -17,6 +21,9 @@ _CLASSES: dict[str, tuple[type, type]] = {
     "aismc": (AISMC, AISMCGains),
     "pid": (PID, PIDGains),
     "smc": (SMC, SMCGains),
+    "px4": (PX4, PX4Gains),
+    "smc_bl": (SMCBL, SMCBLGains),
+    "stsmc": (STSMC, STSMCGains),
 }
 CONTROLLER_NAMES = tuple(_CLASSES)
 
@@ -50,7 +57,9 @@ def gains_from_mapping(name: str, mapping: Mapping[str, Any]) -> Any:
     for key, f in fields.items():
         value = mapping[key]
         width = _width(str(f.type))
-        if width is not None and value is not None:
+        if value == "auto" and "str" in str(f.type):
+            pass  # derived by the controller from the vehicle (controller.aismc_derive)
+        elif width is not None and value is not None:
             if isinstance(value, (int, float)) and not isinstance(value, bool):
                 value = (float(value),) * width
             elif isinstance(value, (list, tuple)) and len(value) == width and all(
@@ -72,11 +81,18 @@ def gains_from_mapping(name: str, mapping: Mapping[str, Any]) -> Any:
         raise ValueError(str(exc)) from None
 
 
-def make_controller(name: str, gains: Any, inertia_kg_m2: tuple[float, float, float]) -> AttitudeController:
-    """A fresh controller ``name`` with ``gains`` (a gains dataclass or a mapping) and nominal inertia."""
+def make_controller(
+    name: str, gains: Any, inertia_kg_m2: tuple[float, float, float], vehicle: VehicleInfo | None = None
+) -> AttitudeController:
+    """A fresh controller ``name`` with ``gains`` (a gains dataclass or a mapping) and nominal inertia.
+
+    ``vehicle`` (:func:`controller.authority.vehicle_info`: torque authority, sensor noise, period) is
+    what a controller may know of the vehicle; ``px4`` needs it (its gains are normalised to the torque
+    authority) and so do AISMC gains given as ``'auto'``. The others ignore it.
+    """
     if name not in _CLASSES:
         raise ValueError(f"unknown controller {name!r}; expected one of {list(CONTROLLER_NAMES)}")
     ctrl_cls, gains_cls = _CLASSES[name]
     if not isinstance(gains, gains_cls):
         gains = gains_from_mapping(name, gains)
-    return ctrl_cls(gains, inertia_kg_m2)
+    return ctrl_cls(gains, inertia_kg_m2, vehicle=vehicle)

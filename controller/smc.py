@@ -46,7 +46,7 @@ class SMC:
 
     name = "smc"
 
-    def __init__(self, gains: SMCGains, inertia_kg_m2: Vec3):
+    def __init__(self, gains: SMCGains, inertia_kg_m2: Vec3, vehicle: object = None):
         self.gains = gains
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self.reset()

@@ -19,6 +19,7 @@ import numpy as np
 
 from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, Constant, Sum
+from controller.authority import vehicle_info
 from controller.registry import make_controller
 from controller.stack import ControlStack
 from controller.types import AXES
@@ -93,8 +94,10 @@ def reference_signal(spec: ScenarioSpec) -> AttitudeSignal:
 def build_control_stack(spec: ScenarioSpec, reference: Callable | None = None) -> ControlStack:
     """Controller (nominal inertia) + mixer (nominal b, d, l) + the scenario's reference."""
     v = spec.vehicle
-    controller = make_controller(spec.controller.name, spec.controller.gains, v.inertia)
     mixer = Mixer(v.arm_length_m, v.thrust_coeff_n_per_rpm2, v.drag_coeff_nm_per_rpm2, v.rotor_min_rpm, v.rotor_max_rpm)
+    noise = spec.sensor_noise
+    info = vehicle_info(mixer, v.hover_thrust_n, noise.angle_std_rad, noise.rate_std_rad_s, spec.control_period_s)
+    controller = make_controller(spec.controller.name, spec.controller.gains, v.inertia, vehicle=info)
     return ControlStack(controller, mixer, reference or reference_signal(spec).eval, v.hover_thrust_n)
 
 
@@ -342,6 +345,9 @@ def build_summary(
             axis: float(np.mean(data[f"sat_{axis}"])) if n else 0.0 for axis in AXES
         },
     }
+    derived = getattr(build_control_stack(spec).controller, "derived", None)
+    if derived:  # gains the controller derived from the vehicle ('auto'); explicit values are in the spec
+        summary["controller_derived"] = derived
     final = {k: float(v[-1]) for k, v in data.items() if k.startswith("theta") and n}
     if final:
         summary["final_estimates"] = final

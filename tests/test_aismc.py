@@ -18,6 +18,8 @@ import pytest
 import yaml
 
 from controller.aismc import AISMC, AISMCGains
+from controller.authority import VehicleInfo, vehicle_info
+from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, Constant, SmoothStep
 from controller.registry import gains_from_mapping
 from controller.types import AXES, Attitude, AttitudeReference, AxisReference, Torque
@@ -40,11 +42,21 @@ BOUND_RAD = 0.2  # "bounded": |roll|, |pitch| stay below this (the reference pea
 DIVERGED_RAD = 1.0  # "diverged": |roll| or |pitch| above this
 
 
-def make_aismc(preset: str, **overrides: object) -> AISMC:
-    """An AISMC with the gains of ``preset`` (scenarios/gains/aismc.yaml), some keys overridden."""
+# What the controller knows of the paper's vehicle (Table I rotors at hover) with a clean sensor at 100 Hz.
+PAPER_MIXER = Mixer(0.243, 2.02e-7, 4.18e-9, 0.0, 8000.0)
+PAPER_HOVER_N = 1.590 * 9.81
+
+
+def paper_info(angle_std_rad: float = 0.0, rate_std_rad_s: float = 0.0) -> VehicleInfo:
+    return vehicle_info(PAPER_MIXER, PAPER_HOVER_N, angle_std_rad, rate_std_rad_s, PERIOD_S)
+
+
+def make_aismc(preset: str, vehicle: VehicleInfo | None = None, **overrides: object) -> AISMC:
+    """An AISMC with the gains of ``preset`` (scenarios/gains/aismc.yaml), some keys overridden; its
+    'auto' fields derived for the paper's vehicle (``vehicle``, default a clean sensor)."""
     mapping = dict(PRESETS[preset])
     mapping.update(overrides)
-    return AISMC(gains_from_mapping("aismc", mapping), INERTIA_KG_M2)
+    return AISMC(gains_from_mapping("aismc", mapping), INERTIA_KG_M2, vehicle=vehicle or paper_info())
 
 
 class LoopResult(NamedTuple):
@@ -393,9 +405,10 @@ def test_u_follows_exact_first_order_response(preset, pattern):
     every sample equals (v/a)(1 - exp(-a tau)), tau the elapsed time (gaps clamped to max_dt_s),
     to 1e-12 N m, for any sequence of steps."""
     g = PRESETS[preset]
-    ctrl = make_aismc(preset, gamma=[0.0] * 5)
+    # Explicit numbers win over the robust preset's 'auto' ones (a layer this thin keeps sigma outside it).
+    ctrl = make_aismc(preset, gamma=[0.0] * 5, boundary_layer=[0.5] * 3, theta_init=[0.1] + [1e-4] * 4)
     max_dt = g["max_dt_s"]
-    th = g["theta_init"]
+    th = ctrl.axis_params[0].theta_init
     t, tau = 0.0, 0.0
     dts = [0.0] + _dt_pattern(pattern)
     for dt in dts:
@@ -409,7 +422,7 @@ def test_u_follows_exact_first_order_response(preset, pattern):
             e = EXACT_MEAS[i]
             sign = math.copysign(1.0, e)
             # precondition: the switching term is saturated at sign(e) (sign, or sat beyond eps)
-            assert sign * tel[f"sigma_{axis}"] > g["boundary_layer"][i], (axis, t)
+            assert sign * tel[f"sigma_{axis}"] > ctrl.axis_params[i].boundary_layer, (axis, t)
             v = th[0] * (-c * l2 * e) - (K + th[1] + th[2] + a * (th[3] + th[4])) * sign
             np.testing.assert_allclose(u[i], v / a * (1.0 - math.exp(-a * tau)), rtol=0, atol=1e-12)
     assert tau > 1.0  # the response has settled: the whole transient was checked
@@ -422,33 +435,36 @@ NOISE = (1e-3, 1e-2)  # std dev of angle (rad) and body-rate (rad/s) noise
 NOISE_DURATION_S = 20.0
 
 
-def test_robust_estimates_stay_within_projection_bounds_under_noise():
-    """Preset ``robust``, 20 s with sensor noise: every Theta_hat_j on every axis stays within
-    [theta_min_j, theta_max_j] at every sample, and the noise drives at least one to its bound."""
-    lo, hi = np.array(PRESETS["robust"]["theta_min"]), np.array(PRESETS["robust"]["theta_max"])
+def test_robust_estimates_stay_within_and_off_their_derived_bounds_under_noise():
+    """Preset ``robust`` built for this noise, 20 s with sensor noise: every Theta_hat_j on every axis stays
+    within its derived [theta_min_j, theta_max_j] at every sample, and none comes near an upper bound
+    (within 10 % of it): noise alone must not drive the adaptation."""
+    ctrl = make_aismc("robust", vehicle=paper_info(*NOISE))
+    lo = np.array(ctrl.derived["theta_min"])  # (axis, j)
+    hi = np.array(ctrl.derived["theta_max"])
     history = []
-    result = closed_loop(make_aismc("robust"), uniform_times(NOISE_DURATION_S), noise=NOISE,
+    result = closed_loop(ctrl, uniform_times(NOISE_DURATION_S), noise=NOISE,
                          on_sample=lambda c: history.append([thetas(c.telemetry(), ax) for ax in AXES]))
     assert not result.diverged
     th = np.array(history)  # (samples, axis, j)
     assert np.all(th >= lo) and np.all(th <= hi)
-    assert np.any(th == hi), "precondition: the projection was exercised"
+    assert np.all(th[:, :, 1:] < lo[:, 1:] + 0.1 * (hi[:, 1:] - lo[:, 1:]))
 
 
 @pytest.mark.parametrize("jerk_rad_s3, bound", [(1000.0, "theta_min"), (-1000.0, "theta_max")])
 def test_robust_projection_clips_theta0_at_each_bound(jerk_rad_s3, bound):
     """A large reference jerk with measured 0.1 rad above the reference drives Theta_hat_0 down
-    (jerk > 0: beta sigma > 0) or up (jerk < 0); over 500 samples it reaches that bound and never
-    passes it."""
-    lo, hi = PRESETS["robust"]["theta_min"][0], PRESETS["robust"]["theta_max"][0]
-    ctrl = make_aismc("robust")
+    (jerk > 0: beta sigma > 0) or up (jerk < 0); over 500 samples it reaches that (derived) bound and
+    never passes it. (gamma given as numbers: the derived gamma_0 is slow by design.)"""
+    ctrl = make_aismc("robust", gamma=[1e-3] * 5)
+    lo, hi = ctrl.derived["theta_min"][0][0], ctrl.derived["theta_max"][0][0]
     ref = AttitudeReference(AxisReference(0.0, 0.0, 0.0, jerk_rad_s3), ZERO_REF, ZERO_REF)
     theta0 = []
     for k in range(500):
         ctrl.applied(ctrl.update(k * PERIOD_S, measured(0, 0.1), ref), (False, False, False))
         theta0.append(ctrl.telemetry()["theta0_roll"])
     assert min(theta0) >= lo and max(theta0) <= hi
-    assert theta0[-1] == PRESETS["robust"][bound][0]
+    assert theta0[-1] == ctrl.derived[bound][0][0]
 
 
 def test_paper_estimates_1_to_4_are_non_decreasing_under_noise():

@@ -10,14 +10,22 @@ import pytest
 import yaml
 
 from controller.aismc import AISMC, AISMCGains
+from controller.authority import vehicle_info
+from controller.mixer import Mixer
 from controller.pid import PID, PIDGains
+from controller.px4 import PX4, PX4Gains
 from controller.registry import CONTROLLER_NAMES, gains_from_mapping, make_controller
 from controller.smc import SMC, SMCGains
+from controller.smc_bl import SMCBL, SMCBLGains
+from controller.stsmc import STSMC, STSMCGains
 from controller.types import Attitude, AttitudeController, AttitudeReference, AxisReference, Torque
 
 GAINS_DIR = Path(__file__).resolve().parents[1] / "scenarios" / "gains"
 INERTIA_KG_M2 = (0.1065, 0.1105, 0.140)
-CLASSES = {"aismc": (AISMC, AISMCGains), "pid": (PID, PIDGains), "smc": (SMC, SMCGains)}
+CLASSES = {"aismc": (AISMC, AISMCGains), "pid": (PID, PIDGains), "smc": (SMC, SMCGains),
+           "px4": (PX4, PX4Gains), "smc_bl": (SMCBL, SMCBLGains), "stsmc": (STSMC, STSMCGains)}
+# The paper's vehicle at hover with a clean sensor at 100 Hz: what make_controller's ``vehicle`` carries.
+VEHICLE = vehicle_info(Mixer(0.243, 2.02e-7, 4.18e-9, 0.0, 8000.0), 1.590 * 9.81, 0.0, 0.0, 0.01)
 
 
 def _presets(name: str) -> dict:
@@ -56,7 +64,7 @@ def test_every_preset_builds(name, preset):
         else:
             assert got == value, key
     for source in (mapping, gains):
-        ctrl = make_controller(name, source, INERTIA_KG_M2)
+        ctrl = make_controller(name, source, INERTIA_KG_M2, vehicle=VEHICLE)
         assert type(ctrl) is ctrl_cls and ctrl.gains == gains
 
 
@@ -123,7 +131,7 @@ def test_unknown_controller_raises():
 def test_make_controller_satisfies_protocol(name):
     """The controller is an AttitudeController (runtime_checkable), is named after its registry key,
     and answers update/applied/telemetry/reset with the documented types."""
-    ctrl = make_controller(name, _first(name), INERTIA_KG_M2)
+    ctrl = make_controller(name, _first(name), INERTIA_KG_M2, vehicle=VEHICLE)
     assert isinstance(ctrl, AttitudeController)
     assert ctrl.name == name
     zero = AxisReference(0.0, 0.0, 0.0, 0.0)
@@ -156,16 +164,41 @@ def test_gains_dataclasses_are_frozen():
         gains.kp = (1.0, 1.0, 1.0)  # type: ignore[misc]
 
 
-@pytest.mark.parametrize("name", ["aismc", "pid", "smc"])
+@pytest.mark.parametrize("name", ["aismc", "pid", "smc", "px4", "smc_bl", "stsmc"])
 def test_telemetry_values_are_the_telemetry_dict_in_key_order(name):
     """The runner logs telemetry_values(); everyone else reads telemetry(): they must agree at every step."""
     import math as _m
 
     from controller.types import Attitude, AttitudeReference, AxisReference
 
-    ctrl = make_controller(name, PRESETS[name]["paper"], INERTIA_KG_M2)
+    ctrl = make_controller(name, PRESETS[name]["paper"], INERTIA_KG_M2, vehicle=VEHICLE)
     for k in range(20):
         t = 0.01 * k
         ref = AttitudeReference(*(AxisReference(0.1 * _m.sin(t + i), 0.0, 0.0, 0.0) for i in range(3)))
         ctrl.update(t, Attitude(0.01 * k, -0.005 * k, 0.002 * k, 0.1, -0.1, 0.05), ref)
         assert tuple(ctrl.telemetry_values()) == tuple(ctrl.telemetry().values())
+
+
+def test_auto_gains_need_the_vehicle_and_explicit_numbers_win():
+    """``'auto'`` AISMC fields without ``vehicle`` is an error naming the field; with it they are derived
+    and recorded in ``derived``; a field given as numbers is used as given and not recorded as derived."""
+    robust = PRESETS["aismc"]["robust"]
+    with pytest.raises(ValueError, match=r"^theta_init: 'auto' needs the vehicle"):
+        make_controller("aismc", robust, INERTIA_KG_M2)
+    auto = make_controller("aismc", robust, INERTIA_KG_M2, vehicle=VEHICLE)
+    assert "boundary_layer" in auto.derived and auto.axis_params[0].boundary_layer == auto.derived["boundary_layer"][0]
+    given = make_controller("aismc", {**robust, "boundary_layer": [0.7, 0.8, 0.9]}, INERTIA_KG_M2, vehicle=VEHICLE)
+    assert [p.boundary_layer for p in given.axis_params] == [0.7, 0.8, 0.9]
+    assert "boundary_layer" not in given.derived and "theta_max" in given.derived
+
+
+def test_auto_is_refused_where_a_field_cannot_be_derived():
+    with pytest.raises(ValueError, match=r"^lambda1: expected a number or a list of 3 numbers"):
+        gains_from_mapping("aismc", {**PRESETS["aismc"]["robust"], "lambda1": "auto"})
+    with pytest.raises(ValueError, match=r"^theta_min and theta_max: both 'auto' or neither"):
+        gains_from_mapping("aismc", {**PRESETS["aismc"]["robust"], "theta_max": [1.0] * 5})
+
+
+def test_px4_needs_the_vehicle():
+    with pytest.raises(ValueError, match=r"^px4: needs the vehicle's torque authority"):
+        make_controller("px4", PRESETS["px4"]["paper"], INERTIA_KG_M2)

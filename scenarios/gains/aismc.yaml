@@ -19,24 +19,31 @@ presets:
     accel_filter_hz: 20.0             # unused with the model estimate
     law: corrected
     max_dt_s: 0.1
-  # The same law made to live with noise, sampling and long runs.
+    adaptation_time_s: 0.5            # unused: no field is 'auto'
+  # The corrected law with its bounds, boundary layer, dead zone and adaptation gains derived from the
+  # vehicle (torque authority of the rotors, inertia) and the sensor (noise std as it reaches sigma) at
+  # build time: 'auto' fields, computed by controller/aismc_derive.py (the derivation is its docstring and
+  # docs/aismc-derivation.md, "Robust preset: bounds derived from the vehicle"). Numbers given instead
+  # (a scenario's controller.gains, or --set controller.gains.X=...) win; summary.json records what
+  # was derived. The surface (lambda1, lambda2, c) and K are the paper's.
   robust:
     lambda1: [5.0, 5.0, 5.0]
     lambda2: [1.0, 1.0, 1.0]
     c: [100.0, 100.0, 100.0]
     K: [1.0, 1.0, 1.0]
-    theta_init: [0.05, 1.0e-4, 1.0e-4, 1.0e-4, 1.0e-4]     # Theta_0 starts at its lower bound
-    gamma: [1.0e-3, 1.0e-3, 1.0e-3, 1.0e-3, 1.0e-3]
+    theta_init: auto                  # Theta_0 = nominal J of the axis; Theta_1..4 = 1e-4 (the paper's)
+    gamma: auto                       # each bound reaches its maximum in adaptation_time_s at |sigma| = eps
     switching: sat
-    boundary_layer: [0.5, 0.5, 0.5]   # rad/s^2: sat(sigma/eps); keeps the sampled loop linear near sigma = 0
-    adaptation_dead_zone: [1.0, 1.0, 1.0]   # rad/s^2: no adaptation on |sigma| this small (noise level)
-    theta_min: [0.05, 0.0, 0.0, 0.0, 0.0]   # Theta_0 is an inertia: kept in [0.05, 0.2] kg m^2
-    theta_max: [0.2, 0.05, 0.05, 0.04, 0.04]
-    leakage: 0.01                     # 1/s, pulls Theta_hat_1..4 back toward theta_init
+    boundary_layer: auto              # eps: the sampled fast loop keeps half its stability margin at G_max
+    adaptation_dead_zone: auto        # 4 std of the sensor noise as it reaches sigma
+    theta_min: auto                   # [J/2, 0, 0, 0, 0]
+    theta_max: auto                   # [2 J, tau/T, tau/T, tau, tau]: tau the axis torque authority
+    leakage: 0.1                      # 1/s, pulls Theta_hat_1..4 back toward theta_init (10 T)
     accel_estimate: model
     accel_filter_hz: 20.0
     law: corrected
     max_dt_s: 0.1
+    adaptation_time_s: 0.5            # s, T of the derivation
   # Eqs. (5), (15), (17) exactly as printed. Diverges within seconds: kept to show it, never to fly.
   printed:
     lambda1: [5.0, 5.0, 5.0]
@@ -55,3 +62,4 @@ presets:
     accel_filter_hz: 20.0
     law: printed
     max_dt_s: 0.1
+    adaptation_time_s: 0.5            # unused: no field is 'auto'

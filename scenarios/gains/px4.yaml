@@ -1,0 +1,26 @@
+# PX4-style cascade (controller/px4.py): angle P -> body-rate PID with feed-forward. Triples are
+# [roll, pitch, yaw]. Every value is the PX4 default of the parameter named beside it (mc_att_control and
+# mc_rate_control params, PX4-Autopilot v1.14; newer releases ship MC_ROLL_P = MC_PITCH_P = 4.0), in
+# PX4's units. Not tuned to this vehicle or to any scenario.
+#
+# Scaling to the paper's vehicle: PX4's rate loop outputs a normalised torque in [-1, 1]; the controller
+# multiplies it by the axis torque authority at hover, computed from the mixer and the rotor limits of
+# Table I (controller/authority.py): 2.68 N m on roll and pitch, 0.323 N m on yaw. So MC_ROLLRATE_P = 0.15
+# is 0.40 N m per rad/s here, MC_RR_INT_LIM = 0.3 is 0.80 N m, MC_YR_INT_LIM = 0.3 is 0.097 N m. With
+# the paper's large inertia (0.1065 kg m^2) this gives a slow rate loop: roll rate-loop pole
+# 0.40 / 0.1065 = 3.8 rad/s, angle loop omega_n = 4.9 rad/s, damping 0.38 (yaw: 1.1 rad/s, 0.20), which is
+# what PX4's defaults would do on this airframe before anyone tuned it.
+presets:
+  paper:
+    angle_p: [6.5, 6.5, 2.8]               # MC_ROLL_P, MC_PITCH_P, MC_YAW_P (1/s)
+    rate_max_deg_s: [220.0, 220.0, 200.0]  # MC_ROLLRATE_MAX, MC_PITCHRATE_MAX, MC_YAWRATE_MAX
+    rate_p: [0.15, 0.15, 0.2]              # MC_ROLLRATE_P, MC_PITCHRATE_P, MC_YAWRATE_P
+    rate_i: [0.2, 0.2, 0.1]                # MC_ROLLRATE_I, MC_PITCHRATE_I, MC_YAWRATE_I
+    rate_d: [0.003, 0.003, 0.0]            # MC_ROLLRATE_D, MC_PITCHRATE_D, MC_YAWRATE_D
+    rate_ff: [0.0, 0.0, 0.0]               # MC_ROLLRATE_FF, MC_PITCHRATE_FF, MC_YAWRATE_FF
+    rate_k: [1.0, 1.0, 1.0]                # MC_ROLLRATE_K, MC_PITCHRATE_K, MC_YAWRATE_K
+    int_lim: [0.3, 0.3, 0.3]               # MC_RR_INT_LIM, MC_PR_INT_LIM, MC_YR_INT_LIM
+    integrator_attenuation_deg_s: 400.0    # RateControl::updateIntegral's i_factor constant
+    dgyro_cutoff_hz: 30.0                  # IMU_DGYRO_CUTOFF (the D term's rate derivative)
+    yaw_torque_cutoff_hz: 2.0              # MC_YAW_TQ_CUTOFF
+    max_dt_s: 0.1                          # ours: longer sample gaps are integrated as 0.1 s

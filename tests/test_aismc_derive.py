@@ -1,0 +1,128 @@
+"""Tests for controller.aismc_derive: the derived robust preset's numbers follow from the vehicle and the
+sensor, and the preset does what they were derived for on the bench.
+
+* the derivation's own claims: the held torque G_max / a covers twice the torque authority, the sampled
+  fast loop keeps half its stability margin at G_max, the dead zone is DEAD_ZONE_SIGMAS noise std;
+* recovery from a loss of effectiveness on ANY single rotor up to the largest loss the vehicle can hold
+  (controller.authority.max_single_rotor_loss, 69.8 % for the paper's vehicle): rotors 1-4, four sizes up
+  to 95 % of the limit, onsets 5 s and 20 s, every combination (32 runs, not a hand-picked example);
+* under sensor noise, chattering within a stated factor of the PID's with the estimates off their bounds.
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+from controller.aismc_derive import DEAD_ZONE_SIGMAS, KAPPA_MARGIN, sigma_noise_std
+from controller.authority import max_single_rotor_loss, vehicle_info
+from controller.mixer import Mixer
+from controller.registry import make_controller
+from sitl.runner import run_scenario
+from sitl.scenario import controller_spec
+
+S1 = "scenarios/paper/scenario1-nominal.yaml"
+PAPER = ["scenarios/paper/scenario1-nominal.yaml", "scenarios/paper/scenario2-disturbance-uncertainty.yaml",
+         "scenarios/paper/scenario3-actuator-fault.yaml"]
+MIXER = Mixer(0.243, 2.02e-7, 4.18e-9, 0.0, 8000.0)  # Table I with our rotor limits (paper-quad.yaml)
+HOVER_N = 1.590 * 9.81
+INERTIA = (0.1065, 0.1105, 0.140)
+PERIOD_S = 0.01
+LOSS_LIMIT = max_single_rotor_loss(MIXER, HOVER_N, 1)
+
+# "Recovers": the tilt error max(|roll - roll_ref|, |pitch - pitch_ref|) never exceeds TILT_PEAK_RAD, and
+# from RECOVERY_TIME_S after the onset to the end of the run (>= 7 s later) stays below TILT_RECOVERED_RAD.
+TILT_PEAK_RAD = 0.15
+TILT_RECOVERED_RAD = 0.02
+RECOVERY_TIME_S = 5.0
+RUN_AFTER_ONSET_S = 12.0
+# Under noise: rms_hf of the commanded torque at most this many times the paper PID's, on every axis.
+CHATTER_FACTOR_VS_PID = 25.0
+
+
+def _robust(angle_std: float = 0.0, rate_std: float = 0.0):
+    info = vehicle_info(MIXER, HOVER_N, angle_std, rate_std, PERIOD_S)
+    return make_controller("aismc", controller_spec("aismc", "robust").gains, INERTIA, vehicle=info), info
+
+
+def test_paper_vehicle_loss_limit_is_where_the_damaged_rotor_reaches_its_top_speed():
+    e = HOVER_N / (4 * 2.02e-7)
+    assert LOSS_LIMIT == pytest.approx(1.0 - e / 8000.0 ** 2, abs=1e-8)
+    assert LOSS_LIMIT == pytest.approx(0.698, abs=1e-3)
+    assert all(max_single_rotor_loss(MIXER, HOVER_N, r) == LOSS_LIMIT for r in (2, 3, 4))
+
+
+@pytest.mark.parametrize("noise", [(0.0, 0.0), (2e-3, 0.0), (2e-3, 1e-2)])
+def test_derived_bounds_meet_the_derivation(noise):
+    """G_max / a >= 2 tau (any torque the rotors give can be held); kappa at G_max is at most
+    KAPPA_MARGIN of the sampled loop's stability limit; the dead zone is DEAD_ZONE_SIGMAS std of the noise
+    in sigma (with the noise floor for a clean sensor); the boundary layer is wider than the dead zone."""
+    ctrl, info = _robust(*noise)
+    g = ctrl.gains
+    for i, p in enumerate(ctrl.axis_params):
+        a = g.lambda1[i] + g.c[i]
+        g_max = g.K[i] + p.theta_max[1] + p.theta_max[2] + a * (p.theta_max[3] + p.theta_max[4])
+        assert g_max / a >= 2.0 * info.torque_authority_nm[i]
+        alpha = math.exp(-a * PERIOD_S)
+        assert g_max / (a * p.boundary_layer * INERTIA[i]) <= KAPPA_MARGIN * (1 + alpha) / (1 - alpha) * (1 + 1e-12)
+        s_a, s_r = max(noise[0], 1e-4), max(noise[1], 1e-3)
+        assert p.dead_zone == pytest.approx(DEAD_ZONE_SIGMAS * sigma_noise_std(g.lambda1[i], g.lambda2[i], g.c[i], s_a, s_r))
+        assert p.boundary_layer > p.dead_zone
+        assert p.theta_min[0] < INERTIA[i] < p.theta_max[0] and p.theta_init[0] == INERTIA[i]
+
+
+def test_explicit_override_wins_and_the_summary_records_what_was_derived():
+    r = run_scenario(S1, controller="aismc:robust", overrides={"duration_s": 1.0})
+    derived = r.summary["controller_derived"]
+    assert set(derived) == {"theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max"}
+    r2 = run_scenario(S1, overrides={"duration_s": 1.0, "controller": {"name": "aismc", "preset": "robust",
+                                                                       "gains": {"boundary_layer": [3.0, 3.0, 3.0]}}})
+    assert "boundary_layer" not in r2.summary["controller_derived"]
+    assert r2.spec.controller.gains["boundary_layer"] == (3.0, 3.0, 3.0)
+
+
+def _tilt_error(data) -> np.ndarray:
+    return np.maximum(np.abs(data["roll"] - data["roll_ref"]), np.abs(data["pitch"] - data["pitch_ref"]))
+
+
+LOSSES = (0.2, 0.4, 0.6, round(0.95 * LOSS_LIMIT, 3))
+
+
+@pytest.mark.parametrize("onset_s", [5.0, 20.0])
+@pytest.mark.parametrize("loss", LOSSES)
+@pytest.mark.parametrize("rotor", [1, 2, 3, 4])
+def test_robust_recovers_from_any_single_rotor_loss_up_to_the_limit(rotor, loss, onset_s):
+    """Paper scenario 1's reference with a loss on one rotor: the run completes, the tilt error stays
+    below TILT_PEAK_RAD and is below TILT_RECOVERED_RAD from RECOVERY_TIME_S after the onset on."""
+    fault = {"type": "loss_of_effectiveness", "rotor": rotor, "t_s": onset_s, "loss": loss}
+    r = run_scenario(S1, controller="aismc:robust",
+                     overrides={"faults": [fault], "duration_s": onset_s + RUN_AFTER_ONSET_S})
+    assert r.summary["status"] == "completed"
+    tilt = _tilt_error(r.data)
+    assert tilt.max() <= TILT_PEAK_RAD, tilt.max()
+    after = r.data["t"] >= onset_s + RECOVERY_TIME_S
+    assert tilt[after].max() <= TILT_RECOVERED_RAD, tilt[after].max()
+
+
+@pytest.mark.parametrize("noise", [{"angle_std_rad": 2e-3}, {"angle_std_rad": 2e-3, "rate_std_rad_s": 1e-2}],
+                         ids=["angle", "angle+rate"])
+@pytest.mark.parametrize("scenario", PAPER, ids=["s1", "s2", "s3"])
+def test_robust_chatters_within_the_stated_factor_of_the_pid_with_estimates_off_their_bounds(scenario, noise):
+    """With sensor noise (seeds 0 and 1): rms_hf of the robust AISMC's torque <= CHATTER_FACTOR_VS_PID x the
+    paper PID's on every axis, and Theta_hat_1..4 stay below half their derived range (they adapt to the
+    scenario's disturbance, but no estimate is pinned on a bound by the noise)."""
+    for seed in (0, 1):
+        robust = run_scenario(scenario, controller="aismc:robust", seed=seed, overrides={"sensor_noise": noise})
+        pid = run_scenario(scenario, controller="pid", seed=seed, overrides={"sensor_noise": noise})
+        assert robust.summary["status"] == "completed"
+        for axis in ("roll", "pitch", "yaw"):
+            ours = robust.summary["axes"][axis]["chattering"]["rms_hf"]
+            theirs = pid.summary["axes"][axis]["chattering"]["rms_hf"]
+            assert ours <= CHATTER_FACTOR_VS_PID * theirs, (axis, ours, theirs)
+        d = robust.summary["controller_derived"]
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            for j in range(1, 5):
+                lo, hi = d["theta_min"][i][j], d["theta_max"][i][j]
+                assert robust.data[f"theta{j}_{axis}"].max() < lo + 0.5 * (hi - lo), (axis, j)
