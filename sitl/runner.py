@@ -17,9 +17,9 @@ from typing import Any, Callable, Mapping, Sequence
 
 import numpy as np
 
+from controller.authority import vehicle_info
 from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, Constant, Sum
-from controller.authority import vehicle_info
 from controller.registry import make_controller
 from controller.stack import ControlStack
 from controller.types import AXES

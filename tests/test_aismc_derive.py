@@ -20,7 +20,7 @@ from controller.aismc_derive import DEAD_ZONE_SIGMAS, KAPPA_MARGIN, sigma_noise_
 from controller.authority import max_single_rotor_loss, vehicle_info
 from controller.mixer import Mixer
 from controller.registry import make_controller
-from sitl.runner import run_scenario
+from aismc_sitl import run_scenario
 from sitl.scenario import controller_spec
 
 S1 = "scenarios/paper/scenario1-nominal.yaml"
