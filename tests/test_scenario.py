@@ -408,7 +408,7 @@ BAD_VALUES = [
         "unknown controller",
         {"controller": {"name": "lqr"}},
         "controller.name",
-        r"unknown controller 'lqr'; expected one of \['aismc', 'pid', 'smc'\]",
+        r"unknown controller 'lqr'; expected one of \['aismc', 'pid', 'smc', 'px4', 'smc_bl', 'stsmc'\]",
     ),
     ("controller without name", {"controller": {"preset": "paper"}}, "controller.name", "missing"),
     (

@@ -113,12 +113,12 @@ def test_robust_preset_bounded_for_300s_with_noise(noisy_runs):
     assert result.status is ExitStatus.COMPLETED, result.message
     d = result.data
     assert d["t"][-1] >= 299.98
-    gains = result.spec.controller.gains
-    for axis in AXES:
+    bounds = result.summary["controller_derived"]  # the robust preset derives its bounds per axis
+    for i, axis in enumerate(AXES):
         for j in range(5):
             est = d[f"theta{j}_{axis}"]
-            assert est.min() >= gains["theta_min"][j] - 1e-12
-            assert est.max() <= gains["theta_max"][j] + 1e-12
+            assert est.min() >= bounds["theta_min"][i][j] - 1e-12
+            assert est.max() <= bounds["theta_max"][i][j] + 1e-12
         # No slow drift: the last 100 s track no worse than the 100 s before.
         assert window_rms(d, axis, 200, 300) < 1.5 * window_rms(d, axis, 100, 200) + 1e-3
         assert result.summary["axes"][axis]["rms_error"] < 0.01
@@ -137,5 +137,5 @@ def test_paper_preset_estimates_grow_until_the_loop_is_lost_with_noise(noisy_run
     late = t >= 200.0
     assert d["sat_roll"][late].mean() > 0.5
     assert window_rms(d, "yaw", 200.0, 300.0) > 0.1
-    assert theta3[-1] > 10 * robust.spec.controller.gains["theta_max"][3]
+    assert theta3[-1] > 10 * robust.data["theta3_roll"].max()  # the robust estimate stays low
     assert robust.data["sat_roll"].mean() < 0.01
