@@ -11,12 +11,21 @@ see docs/aismc-derivation.md for why and for every other departure from the prin
     Theta0_hat_dot = -gamma0 beta sigma;  Theta{1,2}_hat_dot = gamma{1,2} |sigma|;
     Theta{3,4}_hat_dot = gamma{3,4} a |sigma|
 
-which gives V_dot <= -K |sigma| for V = Theta0 sigma^2 / 2 + sum(Theta_tilde_i^2 / (2 gamma_i)).
-``sw`` is ``sign`` (preset ``paper``) or ``sat(sigma / eps)`` (preset ``robust``).
+which gives V_dot <= -K |sigma| for V = Theta0 sigma^2 / 2 + sum(Theta_tilde_i^2 / (2 gamma_i)):
+``sw`` is ``sign`` (preset ``paper``) or ``sat(sigma / eps)`` (preset ``robust``). V_dot <= -K |sigma|
+is only negative semi-definite in the estimates (the estimates need not converge), and it holds only
+outside the boundary layer and the dead zone, and without leakage.
+
+Preset ``robust`` gives ``theta_init``, ``gamma``, ``boundary_layer``, ``adaptation_dead_zone``,
+``theta_min`` and ``theta_max`` as ``'auto'``: they are derived per axis from the vehicle's torque
+authority, the nominal inertia, the sensor noise as it reaches sigma and the control period
+(:mod:`controller.aismc_derive`, whose docstring has the derivation; ``vehicle=`` is then required).
+Numbers given for a field are used as given.
 
 Discretisation: between samples the switching term ``v`` is held and ``u`` is integrated exactly,
 ``u <- exp(-a dt) u + (1 - exp(-a dt)) / a * v``. Forward Euler would multiply ``u`` by ``1 - a dt``,
-which is ``-0.05`` at the paper's 100 Hz (a dt = 1.05): unstable. Adaptation uses forward Euler
+which is ``-0.05`` at the paper's 100 Hz (a dt = 1.05): stable, but a sign-alternating factor that is not
+the continuous filter's ``exp(-a dt) = 0.35``. Adaptation uses forward Euler
 (its rates are small). The command for the interval after sample k is the integrated state ``u_k``;
 ``v_k`` takes effect from the next sample (a continuous-time law sampled and held).
 
