@@ -310,8 +310,11 @@ def build_summary(
             axis: float(np.mean(data[f"sat_{axis}"])) if n else 0.0 for axis in AXES
         },
     }
+    # The gains that ran: the preset with every override ('auto' where the controller derives a value),
+    # and what it derived from the vehicle and the sensor.
+    summary["controller_gains"] = {k: list(v) if isinstance(v, tuple) else v for k, v in spec.controller.gains.items()}
     derived = getattr(build_control_stack(spec).controller, "derived", None)
-    if derived:  # gains the controller derived from the vehicle ('auto'); explicit values are in the spec
+    if derived:
         summary["controller_derived"] = derived
     final = {k: float(v[-1]) for k, v in data.items() if k.startswith("theta") and n}
     if final:

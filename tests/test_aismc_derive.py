@@ -21,6 +21,7 @@ from controller.authority import max_single_rotor_loss, vehicle_info
 from controller.mixer import Mixer
 from controller.registry import make_controller
 from aismc_sitl import run_scenario
+from sitl.runner import build_control_stack
 from sitl.scenario import controller_spec
 
 S1 = "scenarios/paper/scenario1-nominal.yaml"
@@ -74,13 +75,17 @@ def test_derived_bounds_meet_the_derivation(noise):
 
 
 def test_explicit_override_wins_and_the_summary_records_what_was_derived():
+    """A scenario's explicit boundary_layer replaces the derived one and is recorded as given; the other
+    'auto' fields are derived and recorded under controller_derived."""
     r = run_scenario(S1, controller="aismc:robust", overrides={"duration_s": 1.0})
     derived = r.summary["controller_derived"]
     assert set(derived) == {"theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max"}
     r2 = run_scenario(S1, overrides={"duration_s": 1.0, "controller": {"name": "aismc", "preset": "robust",
                                                                        "gains": {"boundary_layer": [3.0, 3.0, 3.0]}}})
     assert "boundary_layer" not in r2.summary["controller_derived"]
-    assert r2.spec.controller.gains["boundary_layer"] == (3.0, 3.0, 3.0)
+    assert r2.summary["controller_gains"]["boundary_layer"] == [3.0, 3.0, 3.0]
+    assert r2.summary["controller_gains"]["theta_max"] == "auto"
+    assert [p.boundary_layer for p in build_control_stack(r2.spec).controller.axis_params] == [3.0, 3.0, 3.0]
 
 
 def _tilt_error(data) -> np.ndarray:
