@@ -135,19 +135,20 @@ def test_bernoulli_down_loss_is_in_the_binomial_interval_and_the_summary_says_so
 def test_aismc_robust_tracks_scenario_1_through_latency_and_loss(tmp_path):
     """Scenario 1 (30 s), AISMC preset robust, 20 ms latency and 10 % Bernoulli loss in each direction.
 
-    Measured (lockstep, so exact for the scenario's seed 1): RMS tracking error roll 2.01e-3, pitch
-    1.78e-3, yaw 1.45e-3 rad; over seeds 1..7 at most 2.01e-3, 1.79e-3, 1.57e-3. With an ideal link the
-    same run gives 2.1e-4 on each axis, so the impairment costs about a factor 7 to 10. Command age:
-    median 0.04 s, max 0.08 s. Bounds asserted: 1.5 x the worst of the seven seeds, and at least 1e-3
-    (the link must have acted).
+    Measured (lockstep, so exact for the scenario's seed 1) with the robust preset derived from the
+    vehicle: RMS tracking error roll 0.696e-3, pitch 0.734e-3, yaw 0.339e-3 rad; over seeds 1..7 at most
+    0.705e-3, 0.746e-3, 0.356e-3. With an ideal link the same run gives 0.669e-3, 0.713e-3, 0.264e-3: the
+    impairment costs about 5 % on roll and pitch and 30 % on yaw. Command age: median 0.04 s, max 0.08 s.
+    Bounds asserted: 1.5 x the worst of the seven seeds; that the link acted is asserted from what the
+    flight model observed (loss rates, delays, command ages).
     """
     overrides = {"link.both.latency_s": 0.02, "link.both.loss": {"kind": "bernoulli", "rate": 0.1}}
     r = run_scenario(S1, controller="aismc:robust", transport="mavlink", out_dir=tmp_path, overrides=overrides)
     assert r.status is ExitStatus.COMPLETED and not r.summary["diverged"], r.summary.get("failure")
-    bounds = {"roll": 3.0e-3, "pitch": 2.7e-3, "yaw": 2.4e-3}
+    bounds = {"roll": 1.06e-3, "pitch": 1.12e-3, "yaw": 0.53e-3}
     for axis, bound in bounds.items():
         rms = r.summary["axes"][axis]["rms_error"]
-        assert 1e-3 < rms < bound, (axis, rms)
+        assert rms < bound, (axis, rms)
     seen = r.summary["link_observed"]
     assert seen["source"] == "flight_model"
     assert seen["cmd_age_median_s"] == 0.04 and seen["cmd_age_max_s"] <= 0.12
