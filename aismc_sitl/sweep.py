@@ -911,7 +911,10 @@ def _run_dask(points: Sequence[Point], address: str, on_row: Callable[[dict[str,
         started: dict[str, float] = {}
         try:
             while futures:
-                done, _ = wait(list(futures), timeout=_POLL_S * 5, return_when="FIRST_COMPLETED")
+                try:
+                    done, _ = wait(list(futures), timeout=_POLL_S * 5, return_when="FIRST_COMPLETED")
+                except TimeoutError:  # distributed raises, rather than returning, when nothing finished yet
+                    done = set()
                 for fut in done:
                     point = futures.pop(fut)
                     try:
