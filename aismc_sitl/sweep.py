@@ -913,7 +913,7 @@ def _run_dask(points: Sequence[Point], address: str, on_row: Callable[[dict[str,
             while futures:
                 try:
                     done, _ = wait(list(futures), timeout=_POLL_S * 5, return_when="FIRST_COMPLETED")
-                except TimeoutError:  # distributed raises, rather than returning, when nothing finished yet
+                except TimeoutError:  # distributed's wait raises when none finished in the time: check the timeouts
                     done = set()
                 for fut in done:
                     point = futures.pop(fut)

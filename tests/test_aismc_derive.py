@@ -83,8 +83,8 @@ def test_explicit_override_wins_and_the_summary_records_what_was_derived():
     r2 = run_scenario(S1, overrides={"duration_s": 1.0, "controller": {"name": "aismc", "preset": "robust",
                                                                        "gains": {"boundary_layer": [3.0, 3.0, 3.0]}}})
     assert "boundary_layer" not in r2.summary["controller_derived"]
-    assert r2.summary["controller_gains"]["boundary_layer"] == [3.0, 3.0, 3.0]
-    assert r2.summary["controller_gains"]["theta_max"] == "auto"
+    assert r2.summary["gains"]["boundary_layer"] == [3.0, 3.0, 3.0]
+    assert r2.summary["gains"]["theta_max"] == "auto"
     assert [p.boundary_layer for p in build_control_stack(r2.spec).controller.axis_params] == [3.0, 3.0, 3.0]
 
 
