@@ -28,7 +28,7 @@ import math
 from dataclasses import dataclass
 
 from .authority import VehicleInfo
-from .kinematics import body_rates, euler_rates, wrap_pi
+from .kinematics import body_rates, wrap_pi
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
 __all__ = ["PX4Gains", "PX4"]

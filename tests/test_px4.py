@@ -64,8 +64,8 @@ def test_integral_follows_px4_with_i_factor_and_limit():
     meas = Attitude(0, 0, 0, -0.1, 0, 0)
     i_factor = 1.0 - (0.1 / math.radians(400.0)) ** 2
     for k in range(11):
-        ctrl.update(0.01 * k, meas, LEVEL)
-        ctrl.applied(ctrl._last, (False, False, False))
+        u = ctrl.update(0.01 * k, meas, LEVEL)
+        ctrl.applied(u, (False, False, False))
     assert ctrl.integral[0] == pytest.approx(10 * 0.2 * 0.1 * 0.01 * i_factor, rel=1e-12)
     for k in range(11, 3000):
         ctrl.update(0.01 * k, meas, LEVEL)
@@ -84,8 +84,8 @@ def test_anti_windup_stops_the_integral_only_in_the_saturated_direction():
     """After a positive saturation of roll, a positive rate error leaves the integral alone while a
     negative one still integrates (PX4's RateControl::updateIntegral)."""
     ctrl = make()
-    ctrl.update(0.0, Attitude(0, 0, 0, -0.1, 0, 0), LEVEL)
-    ctrl.applied(Torque(0.5 * ctrl._last.roll, 0.0, 0.0), (True, False, False))  # less than asked: positive
+    u = ctrl.update(0.0, Attitude(0, 0, 0, -0.1, 0, 0), LEVEL)
+    ctrl.applied(Torque(0.5 * u.roll, 0.0, 0.0), (True, False, False))  # less than asked: positive
     ctrl.update(0.01, Attitude(0, 0, 0, -0.1, 0, 0), LEVEL)
     assert ctrl.integral[0] == 0.0
     ctrl.update(0.02, Attitude(0, 0, 0, 0.1, 0, 0), LEVEL)
