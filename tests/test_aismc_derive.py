@@ -6,6 +6,7 @@ sensor, and the preset does what they were derived for on the bench.
 * recovery from a loss of effectiveness on ANY single rotor up to the largest loss the vehicle can hold
   (controller.authority.max_single_rotor_loss, 69.8 % for the paper's vehicle): rotors 1-4, four sizes up
   to 95 % of the limit, onsets 5 s and 20 s, every combination (32 runs, not a hand-picked example);
+* the same 32 faults with sensor noise, with the recovered bound on the RMS;
 * under sensor noise, chattering within a stated factor of the PID's with the estimates off their bounds.
 """
 
@@ -109,6 +110,31 @@ def test_robust_recovers_from_any_single_rotor_loss_up_to_the_limit(rotor, loss,
     assert tilt.max() <= TILT_PEAK_RAD, tilt.max()
     after = r.data["t"] >= onset_s + RECOVERY_TIME_S
     assert tilt[after].max() <= TILT_RECOVERED_RAD, tilt[after].max()
+
+
+# With 2e-3 rad angle and 0.01 rad/s rate noise the recovered loop still wanders with the noise: the
+# bound is then on the RMS over the recovered window, and the window's maximum gets twice the clean bound.
+NOISY = {"angle_std_rad": 2e-3, "rate_std_rad_s": 1e-2}
+TILT_RECOVERED_RMS_NOISY_RAD = 0.02
+TILT_RECOVERED_MAX_NOISY_RAD = 0.04
+
+
+@pytest.mark.parametrize("onset_s", [5.0, 20.0])
+@pytest.mark.parametrize("loss", LOSSES)
+@pytest.mark.parametrize("rotor", [1, 2, 3, 4])
+def test_robust_recovers_from_any_single_rotor_loss_with_sensor_noise(rotor, loss, onset_s):
+    """The same 32 faults with sensor noise (the preset derived for it): the run completes, the tilt error
+    stays below TILT_PEAK_RAD, and from RECOVERY_TIME_S after the onset its RMS is below
+    TILT_RECOVERED_RMS_NOISY_RAD and its maximum below TILT_RECOVERED_MAX_NOISY_RAD."""
+    fault = {"type": "loss_of_effectiveness", "rotor": rotor, "t_s": onset_s, "loss": loss}
+    r = run_scenario(S1, controller="aismc:robust",
+                     overrides={"faults": [fault], "duration_s": onset_s + RUN_AFTER_ONSET_S, "sensor_noise": NOISY})
+    assert r.summary["status"] == "completed"
+    tilt = _tilt_error(r.data)
+    assert tilt.max() <= TILT_PEAK_RAD, tilt.max()
+    after = tilt[r.data["t"] >= onset_s + RECOVERY_TIME_S]
+    assert np.sqrt(np.mean(after ** 2)) <= TILT_RECOVERED_RMS_NOISY_RAD
+    assert after.max() <= TILT_RECOVERED_MAX_NOISY_RAD, after.max()
 
 
 @pytest.mark.parametrize("noise", [{"angle_std_rad": 2e-3}, {"angle_std_rad": 2e-3, "rate_std_rad_s": 1e-2}],
