@@ -46,6 +46,7 @@ second), ``companion_summary.json`` (link statistics and how the run ended) and 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import enum
 import json
 import math
@@ -212,6 +213,10 @@ class LinkStats:
     def as_dict(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in self.__slots__}
 
+
+
+# The argparse defaults are the options' own (one definition of each default).
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(CompanionOptions)}
 
 @dataclass
 class CompanionResult:
@@ -800,18 +805,18 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--resolved-spec", metavar="FILE",
                    help="internal (the launcher): a resolved scenario saved by sitl.runner.save_spec; "
                         "replaces SCENARIO, --controller, --seed and --set")
-    p.add_argument("--sysid", type=int, default=1, help="our MAVLink system id (the vehicle's, as an onboard computer)")
-    p.add_argument("--compid", type=int, default=COMPANION_COMPONENT, help="our MAVLink component id")
-    p.add_argument("--target-system", type=int, default=1, help="system id of the vehicle")
-    p.add_argument("--target-component", type=int, default=1, help="component id of the vehicle")
-    p.add_argument("--group", type=int, default=DEFAULT_ROTOR_GROUP, help="SET_ACTUATOR_CONTROL_TARGET.group_mlx")
-    p.add_argument("--heartbeat-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--sysid", type=int, default=_DEFAULTS["system_id"], help="our MAVLink system id (the vehicle's, as an onboard computer)")
+    p.add_argument("--compid", type=int, default=_DEFAULTS["component_id"], help="our MAVLink component id")
+    p.add_argument("--target-system", type=int, default=_DEFAULTS["target_system"], help="system id of the vehicle")
+    p.add_argument("--target-component", type=int, default=_DEFAULTS["target_component"], help="component id of the vehicle")
+    p.add_argument("--group", type=int, default=_DEFAULTS["rotor_group"], help="SET_ACTUATOR_CONTROL_TARGET.group_mlx")
+    p.add_argument("--heartbeat-timeout", type=float, default=_DEFAULTS["heartbeat_timeout_s"], metavar="S",
                    help="wall seconds to wait for the vehicle's HEARTBEAT (exit 3 after)")
-    p.add_argument("--vehicle-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--vehicle-timeout", type=float, default=_DEFAULTS["vehicle_timeout_s"], metavar="S",
                    help="wall seconds of silence from the vehicle after which the run fails (exit 4)")
     p.add_argument("--live-reference", action="store_true",
                    help="start in live mode: the reference is only SET_ATTITUDE_TARGET")
-    p.add_argument("--command-filter-bandwidth", type=float, default=4.0, metavar="RAD_S",
+    p.add_argument("--command-filter-bandwidth", type=float, default=_DEFAULTS["command_filter_bandwidth_rad_s"], metavar="RAD_S",
                    help="bandwidth of the filter that smooths live setpoints, rad/s")
     p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
     p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")

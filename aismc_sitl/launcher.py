@@ -73,10 +73,12 @@ from sitl.runner import (
     reference_at,
     save_spec,
 )
+from sitl.core import CommandPolicy
 from sitl.spec import ScenarioSpec
 
 from .children import Child, resolve_spawn
 from .companion import main as companion_main
+from .flight_model import ServerOptions
 from .flight_model import main as sim_main
 from .relay import load_link
 from .relay import main as relay_main
@@ -148,10 +150,10 @@ class LauncherOptions:
     cpu: int = 0
     ready_timeout_s: float = 20.0  # both children must report their peer's heartbeat by then
     run_timeout_s: float | None = None  # None: generous default from the scenario duration
-    lockstep_timeout_s: float = 1.0
-    stale_policy: str = "hover"
-    stale_timeout_s: float = 0.1
-    max_command_age_s: float = 0.5
+    lockstep_timeout_s: float = ServerOptions.lockstep_timeout_s
+    stale_policy: str = CommandPolicy.stale_policy
+    stale_timeout_s: float = CommandPolicy.stale_timeout_s
+    max_command_age_s: float = CommandPolicy.max_command_age_s
     verbose: bool = False
     spawn: str = "auto"  # how children start: fork | exec | auto (aismc_sitl.children)
     signing: bool = False  # MAVLink 2 signing between the children with a fresh per-run key

@@ -55,3 +55,20 @@ def test_a_latency_scenario_in_process_feels_its_latency() -> None:
 def test_a_realtime_clock_is_refused_in_process() -> None:
     with pytest.raises(ValueError, match="^clock: 'realtime'"):
         run_scenario(ROOT / "scenarios/paper/scenario1-nominal.yaml", overrides={"clock": "realtime"})
+
+
+@pytest.mark.parametrize("policy", ["hold", "cut"])
+def test_the_stale_policy_acts_the_same_both_ways(policy: str, tmp_path: Path) -> None:
+    """An outage long enough to go stale: in process and through MAVLink the same policy, the same flight."""
+    over = {"duration_s": 2.0, "link.both.outages": [{"t_start_s": 0.5, "t_end_s": 1.0}]}
+    spec = resolve_spec(ROOT / "scenarios/link/outage-0.5s.yaml", "pid", None, over)
+    inproc = run_scenario(spec, stale_policy=policy, stale_timeout_s=0.05)
+    mav = run_scenario(spec, transport="mavlink", out_dir=tmp_path, stale_policy=policy, stale_timeout_s=0.05)
+    _assert_same(inproc, mav)
+    code = {"hold": 1.0, "cut": 3.0}[policy]
+    assert np.any(inproc.data["stale_state"] == code)
+
+
+def test_an_option_the_in_process_loop_cannot_honour_is_named() -> None:
+    with pytest.raises(TypeError, match="^speedup: not an option of the in-process transport"):
+        run_scenario(ROOT / "scenarios/paper/scenario1-nominal.yaml", speedup=2.0)
