@@ -13,7 +13,7 @@ file beside the logs. The two ways to start one differ only in what the new proc
   with ``os._exit`` so that nothing of the parent's (atexit handlers, temporary folders) runs twice.
 
 ``auto`` is ``fork`` where it is safe and ``exec`` elsewhere. Either way the child dies with the launcher:
-:func:`mavlink_bridge.signals.die_with_parent` (``PR_SET_PDEATHSIG`` on Linux) sends it SIGTERM, which it
+:func:`aismc_sitl.signals.die_with_parent` (``PR_SET_PDEATHSIG`` on Linux) sends it SIGTERM, which it
 handles like Ctrl-C (logs closed), when the launcher is killed.
 """
 
@@ -33,7 +33,7 @@ import traceback
 from pathlib import Path
 from typing import Any, Callable, Mapping
 
-from mavlink_bridge.signals import PARENT_PID_ENV, PR_SET_NAME, prctl
+from .signals import PARENT_PID_ENV, PR_SET_NAME, prctl
 
 __all__ = ["Child", "ForkedProcess", "SPAWN_MODES", "resolve_spawn", "fork_is_safe", "STDERR_TAIL_LINES", "Main"]
 

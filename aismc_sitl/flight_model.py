@@ -159,7 +159,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, w
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
 from mavlink_bridge.link import link_to_dict
-from mavlink_bridge.signals import die_with_parent
+from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
@@ -757,44 +757,43 @@ class _Server:
         })
         if self.link_mode == "none" and not self.spec.link.is_ideal:
             self.logs.event(0.0, "link_not_emulated", self._link_summary(False)["note"])
-        previous = _install_signal_handlers(self._on_signal)
-        try:
-            waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
-            if waiting:
-                try:
-                    self._wait_peer()
-                except NoPeerError as exc:
-                    self.logs.event(0.0, "no_peer", str(exc))
-                    self._finish(None, no_peer=str(exc))
-                    raise
-                if self.peer is not None:
-                    self.logs.event(0.0, "peer", self.peer)
-                    self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
-            info = {
-                "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
-                "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
-                "system": o.system_id, "component": o.component_id,
-            }
-            if ready is not None and self.signal is None:
-                ready(info)
-            if self.signal is None:
-                self._loop()
-            status = self.status
-            if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
-                status = ServerStatus.STOPPED
-            return self._finish(status)
-        except NoPeerError:
-            raise
-        except BaseException as exc:
-            self.message = f"error: {type(exc).__name__}: {exc}"
-            self._finish(None, error=self.message)
-            raise
-        finally:
-            _restore_signal_handlers(previous)
-            self.endpoint.stop()
-            self.logs.close()
+        with StopSignals(wakeup=False, on_signal=self._on_signal):  # the current step ends, the logs close
+            try:
+                waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
+                if waiting:
+                    try:
+                        self._wait_peer()
+                    except NoPeerError as exc:
+                        self.logs.event(0.0, "no_peer", str(exc))
+                        self._finish(None, no_peer=str(exc))
+                        raise
+                    if self.peer is not None:
+                        self.logs.event(0.0, "peer", self.peer)
+                        self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
+                info = {
+                    "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
+                    "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
+                    "system": o.system_id, "component": o.component_id,
+                }
+                if ready is not None and self.signal is None:
+                    ready(info)
+                if self.signal is None:
+                    self._loop()
+                status = self.status
+                if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
+                    status = ServerStatus.STOPPED
+                return self._finish(status)
+            except NoPeerError:
+                raise
+            except BaseException as exc:
+                self.message = f"error: {type(exc).__name__}: {exc}"
+                self._finish(None, error=self.message)
+                raise
+            finally:
+                self.endpoint.stop()
+                self.logs.close()
 
-    def _on_signal(self, signum: int, _frame: Any) -> None:
+    def _on_signal(self, signum: int) -> None:
         if self.signal is None:
             self.signal = signum
             self.logs.event(self.step_k * self.period_s, "signal", signal.Signals(signum).name)
@@ -1187,22 +1186,6 @@ class _Server:
 def _answer_usec(t_s: float) -> int:
     """The ``time_usec`` of a command answering the ATTITUDE sent at sim time ``t_s`` (its ms, in us)."""
     return s_to_usec(ms_to_s(sim_time_ms(t_s)))
-
-
-def _install_signal_handlers(handler: Callable[[int, Any], None]) -> dict[int, Any]:
-    """SIGTERM/SIGINT -> ``handler`` (only possible in the main thread); the previous handlers."""
-    previous: dict[int, Any] = {}
-    try:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: the caller keeps its own handling
-        pass
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, Any]) -> None:
-    for sig, h in previous.items():
-        signal.signal(sig, h)
 
 
 def serve(

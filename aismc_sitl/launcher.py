@@ -48,7 +48,6 @@ import socket
 import subprocess
 import sys
 import tempfile
-import threading
 import time
 from dataclasses import dataclass
 from pathlib import Path
@@ -77,6 +76,7 @@ from sitl.core import CommandPolicy
 from sitl.spec import ScenarioSpec
 
 from .children import Child, resolve_spawn
+from .signals import StopSignals
 from .companion import main as companion_main
 from .flight_model import ServerOptions
 from .flight_model import main as sim_main
@@ -105,36 +105,6 @@ class RunStopped(KeyboardInterrupt):
     def __init__(self, signum: int):
         super().__init__(signal.Signals(signum).name)
         self.signum = signum
-
-
-class _StopRequest:
-    """SIGINT and SIGTERM during :func:`run_mavlink`: a request to stop the run, not a death mid-way.
-
-    The first signal is noted in ``signum``; the launcher's wait loops look at it at least every 0.1 s and
-    then stop every child and merge the logs (so nothing is cut half-way: a child being started, the
-    merge). Installed only over the defaults (SIGINT's ``KeyboardInterrupt``; SIGTERM's immediate death,
-    which would leave the logs unmerged) and only in the main thread: a caller with handlers of its own,
-    such as a sweep worker, keeps them."""
-
-    def __init__(self) -> None:
-        self.signum: int | None = None
-        self._previous: dict[int, Any] = {}
-
-    def __enter__(self) -> "_StopRequest":
-        if threading.current_thread() is threading.main_thread():
-            for signum, default in ((signal.SIGINT, signal.default_int_handler), (signal.SIGTERM, signal.SIG_DFL)):
-                if signal.getsignal(signum) is default:
-                    self._previous[signum] = signal.signal(signum, self._handle)
-        return self
-
-    def __exit__(self, *exc: object) -> None:
-        for signum, handler in self._previous.items():
-            signal.signal(signum, handler)
-        self._previous.clear()
-
-    def _handle(self, signum: int, _frame: Any) -> None:
-        if self.signum is None:
-            self.signum = signum
 
 
 def _stop_message(signum: int) -> str:
@@ -240,7 +210,7 @@ def run_mavlink(
     children: list[Child] = []
     wall0 = time.perf_counter()
     failure: str | None = None
-    stops = _StopRequest()
+    stops = StopSignals(wakeup=False, over_defaults_only=True)  # a stop request, acted on by the wait loops
     with stops:
         try:
             relay: Child | None = None
@@ -250,23 +220,23 @@ def run_mavlink(
                 children.append(relay)
                 _write_processes(out, children)
                 failure = _wait_ready([relay], opts.ready_timeout_s, stops)
-            if failure is None and stops.signum is None:
+            if failure is None and stops.received is None:
                 sim = Child("flight model", sim_argv, out / "sim.stderr.log", env, spawn, sim_main)
                 children.append(sim)
                 comp = Child("companion", comp_argv, out / "companion.stderr.log", env, spawn, companion_main)
                 children.append(comp)
                 _write_processes(out, children)
                 failure = _wait_ready([sim, comp], opts.ready_timeout_s, stops)
-            if failure is None and stops.signum is None and on_started is not None:
+            if failure is None and stops.received is None and on_started is not None:
                 on_started({c.name: c.pid for c in children})
-            if failure is None and stops.signum is None:
+            if failure is None and stops.received is None:
                 failure = _supervise(sim, comp, spec, clock, opts, progress, relay, stops)
         except KeyboardInterrupt as exc:  # a caller's (our handlers note signals instead of raising)
-            stops.signum = stops.signum or getattr(exc, "signum", signal.SIGINT)
+            stops.received = stops.received or getattr(exc, "signum", signal.SIGINT)
         finally:
             for child in reversed(children):
                 child.stop()
-        stopped_by = stops.signum  # also one that came while the children were being stopped
+        stopped_by = stops.received  # also one that came while the children were being stopped
         if stopped_by is not None:
             failure = _stop_message(stopped_by) + (f" (after: {failure})" if failure else "")
         wall = time.perf_counter() - wall0
@@ -301,14 +271,14 @@ def _write_processes(out: Path, children: list[Child]) -> None:
     (out / "processes.json").write_text(json.dumps(info, indent=1) + "\n")
 
 
-def _wait_ready(children: list[Child], timeout_s: float, stops: _StopRequest) -> str | None:
+def _wait_ready(children: list[Child], timeout_s: float, stops: StopSignals) -> str | None:
     """Wait for a ``ready`` event from every child; a failure message if one dies or time runs out (None
     also when a stop is requested).
 
     One ``select`` over every pending child's stdout: a ready report is seen as soon as it is printed."""
     pending = {c.name: c for c in children}
     deadline = time.monotonic() + timeout_s + 5.0
-    while pending and stops.signum is None:
+    while pending and stops.received is None:
         by_fd = {c.proc.stdout.fileno(): c for c in pending.values()}
         readable, _, _ = select.select(list(by_fd), [], [], 0.05)
         for fd in readable:
@@ -339,7 +309,7 @@ def _link_section(link: LinkSpec) -> dict[str, Any]:
 
 
 def _supervise(sim: Child, comp: Child, spec: ScenarioSpec, clock: str, opts: LauncherOptions,
-               progress: Callable[[float], None] | None, relay: Child | None, stops: _StopRequest) -> str | None:
+               progress: Callable[[float], None] | None, relay: Child | None, stops: StopSignals) -> str | None:
     """Until the flight model ends or a stop is requested: relay progress, notice a dead child. Returns a
     failure message or None."""
     if opts.run_timeout_s is not None:
@@ -356,7 +326,7 @@ def _supervise(sim: Child, comp: Child, spec: ScenarioSpec, clock: str, opts: La
                 progress(min(1.0, float(event.get("t_s", 0.0)) / spec.duration_s))
         if sim.poll() is not None:
             break
-        if stops.signum is not None:
+        if stops.received is not None:
             return companion_failure
         if companion_failure is None and comp.poll() not in (None, 0):
             # The flight model carries on under its stale-command policy; the run is still a failure.
