@@ -157,8 +157,8 @@ import numpy as np
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.link import link_to_dict
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (

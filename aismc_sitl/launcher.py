@@ -56,7 +56,7 @@ from typing import Any, Callable, Mapping
 import numpy as np
 import yaml
 
-from mavlink_bridge.link import LinkSpec, link_to_dict
+from mavlink_bridge.link_spec import LinkSpec, link_to_dict
 from mavlink_bridge.signing import KEY_ENV, generate_key, key_hex, load_key
 from mavlink_bridge.wire import COMPANION_COMPONENT, sim_time_ms
 from sitl.runner import (

@@ -63,7 +63,8 @@ from pymavlink import mavutil
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary, link_to_dict
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
 from sitl.errors import ScenarioError

@@ -309,7 +309,8 @@ def _spec_from_overrides(impaired: dict[str, Any]) -> Any:
 
 
 def bench_link_micro(impaired: dict[str, Any], n: int = MICRO_MESSAGES) -> dict[str, Any]:
-    from mavlink_bridge.link import DirectionSpec, LinkDirection
+    from mavlink_bridge.link import LinkDirection
+    from mavlink_bridge.link_spec import DirectionSpec
 
     specs = {"ideal": DirectionSpec(), "impaired": _spec_from_overrides(impaired)}
     data = bytes(40)

@@ -42,7 +42,7 @@ from controller.reference import SIGNALS
 from controller.registry import CONTROLLER_NAMES, gains_from_mapping
 from controller.types import AXES
 from mavlink_bridge.frozen import FrozenDict
-from mavlink_bridge.link import (
+from mavlink_bridge.link_spec import (
     JITTER_KINDS,
     LOSS_KINDS,
     PRESETS,

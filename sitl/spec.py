@@ -11,7 +11,7 @@ from __future__ import annotations
 from dataclasses import dataclass, field
 from typing import Any, Mapping
 
-from mavlink_bridge.link import LinkSpec
+from mavlink_bridge.link_spec import LinkSpec
 
 from .vehicle import VehicleParams
 

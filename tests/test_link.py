@@ -21,16 +21,14 @@ from hypothesis import strategies as st
 from scipy import stats
 
 from mavlink_bridge.frozen import FrozenDict
-from mavlink_bridge.link import (
+from mavlink_bridge.link import STAT_KEYS, LinkDirection, direction_summary
+from mavlink_bridge.link_spec import (
     PRESETS,
-    STAT_KEYS,
     DirectionSpec,
     JitterSpec,
-    LinkDirection,
     LinkSpec,
     LossSpec,
     Outage,
-    direction_summary,
     link_preset,
 )
 

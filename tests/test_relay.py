@@ -26,7 +26,9 @@ os.environ["MAVLINK20"] = "1"  # before any connection is made: pymavlink picks 
 
 from pymavlink import mavutil  # noqa: E402
 
-from mavlink_bridge.link import PRESETS, LinkDirection  # noqa: E402
+from mavlink_bridge.link import LinkDirection
+
+from mavlink_bridge.link_spec import PRESETS  # noqa: E402
 from aismc_sitl.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, RelayOptions, load_link, run_relay  # noqa: E402
 from sitl.runner import derived_seeds  # noqa: E402
 from sitl.scenario import scenario_from_mapping  # noqa: E402

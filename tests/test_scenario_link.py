@@ -18,7 +18,9 @@ from typing import Any
 import pytest
 import yaml
 
-from mavlink_bridge.link import PRESETS, DirectionSpec, JitterSpec, LinkDirection, LinkSpec, LossSpec, Outage
+from mavlink_bridge.link import LinkDirection
+
+from mavlink_bridge.link_spec import PRESETS, DirectionSpec, JitterSpec, LinkSpec, LossSpec, Outage
 from sitl.errors import ScenarioError
 from sitl.scenario import FrozenDict, link_from_mapping, load_scenario, scenario_from_mapping
 

@@ -391,7 +391,7 @@ def test_a_signed_relay_forwards_only_authentic_frames(tmp_path):
     """The relay with the key: an unsigned rogue's frames at its vehicle side are refused (counted) and never
     forwarded; the signed vehicle's frames reach the companion side with their signatures intact."""
     from aismc_sitl.relay import RelayOptions, run_relay
-    from mavlink_bridge.link import LinkSpec
+    from mavlink_bridge.link_spec import LinkSpec
 
     key = generate_key()
     pa, pb = free_udp_port(), free_udp_port()
