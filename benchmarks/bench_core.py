@@ -8,6 +8,8 @@ Two ratios measured in one run, interleaved so that a change of machine load hit
   ``--repeats`` runs each (issue: per-step cost within 5 %).
 * ``link``: in this tree, the same scenario with a link emulated in simulated time (20 ms each way,
   10 % loss) against no link (issue: at most 15 % more per step).
+* ``mavlink``: the lockstep MAVLink loop of the same scenario (flight model and companion, UDP loopback)
+  in each tree: the flight model's step loop alone (``loop_wall_s`` of ``vehicle_summary.json``) per step.
 
     git worktree add /tmp/old-tree <commit>
     .venv/bin/python benchmarks/bench_core.py --old /tmp/old-tree [--repeats 7]
@@ -38,10 +40,27 @@ wall = time.perf_counter() - t0
 print(json.dumps({{"wall_s": wall, "steps": len(res.data["t"])}}))
 """
 
+_MAVLINK = r"""
+import json, sys, tempfile
+sys.path.insert(0, {tree!r})
+try:
+    from aismc_sitl import run_scenario
+except ImportError:  # a tree from before the process layer
+    from sitl import run_scenario
+with tempfile.TemporaryDirectory() as d:
+    res = run_scenario({scenario!r}, controller={controller!r}, transport="mavlink", out_dir=d)
+    v = json.load(open(d + "/vehicle_summary.json"))
+print(json.dumps({{"wall_s": v["loop_wall_s"], "steps": v["steps"]}}))
+"""
 
-def _one(tree: Path, controller: str, overrides: dict) -> float:
-    """Wall seconds per step of one in-process run in a fresh interpreter with ``tree`` first on the path."""
-    code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides)
+
+def _one(tree: Path, controller: str, overrides: dict | None) -> float:
+    """Wall seconds per step of one run in a fresh interpreter with ``tree`` first on the path: in process,
+    or (``overrides`` None) the MAVLink loop's flight-model step loop."""
+    if overrides is None:
+        code = _MAVLINK.format(tree=str(tree), scenario=str(SCENARIO), controller=controller)
+    else:
+        code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tree)
     d = json.loads(out.stdout.strip().splitlines()[-1])
     return d["wall_s"] / d["steps"]
@@ -54,17 +73,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--repeats", type=int, default=7)
     args = p.parse_args(argv)
     link = {"link.both.latency_s": 0.02, "link.both.loss": {"kind": "bernoulli", "rate": 0.1}}
-    cases = {"new": (REPO, {}), "new+link": (REPO, link)}
+    cases: dict[str, tuple[Path, dict | None]] = {"new": (REPO, {}), "new+link": (REPO, link), "new mavlink": (REPO, None)}
     if args.old is not None:
         cases["old"] = (args.old.resolve(), {})
+        cases["old mavlink"] = (args.old.resolve(), None)
     best = {name: float("inf") for name in cases}
     for _ in range(args.repeats):
         for name, (tree, overrides) in cases.items():
             best[name] = min(best[name], _one(tree, args.controller, overrides))
     for name, v in best.items():
-        print(f"{name:10s} {v * 1e6:8.2f} us/step (best of {args.repeats})")
+        print(f"{name:12s} {v * 1e6:8.2f} us/step (best of {args.repeats})")
     if "old" in best:
-        print(f"new / old        {best['new'] / best['old']:.3f}")
+        print(f"new / old        {best['new'] / best['old']:.3f}   (in process)")
+        print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f}   (MAVLink flight-model loop)")
     print(f"link / no link   {best['new+link'] / best['new']:.3f}")
     return 0
 
