@@ -167,9 +167,8 @@ from mavlink_bridge.wire import (
     CommandRejected,
     attitude_fields,
     controls_to_rpm,
-    ms_to_s,
     quaternion_wxyz,
-    s_to_usec,
+    sample_of,
     sim_time_ms,
     usec_to_s,
 )
@@ -675,10 +674,7 @@ class _Server:
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
-        j = int(round(usec * 1e-6 * self.rate_hz))
-        if 0 <= j <= self.step_k and _answer_usec(j * self.period_s) == usec:
-            return j
-        return -1
+        return sample_of(usec, self.step_k, self.rate_hz)
 
     def _refuse(self, reason: str, detail: str) -> None:
         self.refused[reason] += 1
@@ -902,7 +898,7 @@ class _Server:
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
-                self.want_usec = want * 1000  # == _answer_usec(t): the ATTITUDE's ms, echoed in us
+                self.want_usec = want * 1000  # == answer_usec(t): the ATTITUDE's ms, echoed in us
                 self.matched = False
                 if free:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
@@ -1181,11 +1177,6 @@ class _Server:
             self.status, self.message, summary, SERVER_COLUMNS, data, self.logs.events, self.peer, self.signal,
             self.logs.out_dir, dict(self.logs.files),
         )
-
-
-def _answer_usec(t_s: float) -> int:
-    """The ``time_usec`` of a command answering the ATTITUDE sent at sim time ``t_s`` (its ms, in us)."""
-    return s_to_usec(ms_to_s(sim_time_ms(t_s)))
 
 
 def serve(

@@ -168,3 +168,17 @@ def wire_controls(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rp
 def wire_rotor_rpm(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, float, float, float]:
     """What the vehicle applies for ``rotor_rpm`` sent as float32 controls."""
     return controls_to_rpm(wire_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm), rotor_min_rpm, rotor_max_rpm)
+
+
+def answer_usec(t_s: float) -> int:
+    """The ``time_usec`` of a command answering the ATTITUDE sent at sim time ``t_s``: its ms, in us."""
+    return s_to_usec(ms_to_s(sim_time_ms(t_s)))
+
+
+def sample_of(usec: int, newest_k: int, rate_hz: float) -> int:
+    """Index ``j <= newest_k`` of the sample (``t_j = j * (1 / rate_hz)``) whose ATTITUDE a command's
+    ``time_usec`` answers; -1 if it answers none of them."""
+    j = int(round(usec * 1e-6 * rate_hz))
+    if 0 <= j <= newest_k and answer_usec(j * (1.0 / rate_hz)) == usec:  # t_j as the loops compute it
+        return j
+    return -1

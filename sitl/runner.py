@@ -31,6 +31,7 @@ from mavlink_bridge.wire import (
     controls_to_rpm,
     ms_to_s,
     quaternion_wxyz,
+    sample_of,
     s_to_usec,
     sim_time_ms,
     usec_to_s,
@@ -502,9 +503,7 @@ def run_linked(
             except CommandRejected as exc:
                 counts["refused"][exc.reason] += 1
                 continue
-            jj = int(round(usec * 1e-6 * rate))
-            if not (0 <= jj <= k and s_to_usec(ms_to_s(sim_time_ms(jj * period))) == usec):
-                jj = -1
+            jj = sample_of(usec, k, rate)
             sample_t = jj * period if jj >= 0 else usec_to_s(usec)
             if jj != k and too_old(t, sample_t, policy.max_command_age_s):
                 counts["refused"]["too_old"] += 1
