@@ -63,8 +63,9 @@ from pymavlink import mavutil
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary, link_to_dict
-from mavlink_bridge.signals import StopSignals, die_with_parent
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
+from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
 from sitl.catalog import is_path_text, resolve_scenario
 from sitl.errors import ScenarioError
@@ -221,11 +222,6 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
 
 
 
-def _fileno(ep: Endpoint) -> int:
-    conn = ep.conn
-    return conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
-
-
 def _quantiles(values: Sequence[float]) -> dict[str, float | int | None]:
     """n, mean, median, p95, p99, max of ``values`` (s); None each when empty."""
     n = len(values)
@@ -278,8 +274,7 @@ class _Path:
         self.received += 1
 
     def has_peer(self) -> bool:
-        conn = self.dst.conn
-        return not (getattr(conn, "udp_server", False) and not conn.clients)
+        return self.dst.has_peer()
 
     def forward(self, t0: float, tlog: Any) -> None:
         """Write every frame due now to ``dst``, joined into datagrams of at most DATAGRAM_MAX_BYTES."""
@@ -449,7 +444,7 @@ class _Relay:
         a, b = self.a, self.b
         assert a is not None and b is not None
         down, up = self.paths
-        by_fd = {_fileno(a): (a, down), _fileno(b): (b, up)}
+        by_fd = {a.fileno(): (a, down), b.fileno(): (b, up)}
         fds = list(by_fd)
         if stop.fd is not None:
             fds.append(stop.fd)

@@ -18,6 +18,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from pymavlink.dialects.v20 import common
 
+from controller.authority import vehicle_info
 from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, Constant, Sum
 from controller.registry import make_controller
@@ -30,6 +31,7 @@ from mavlink_bridge.wire import (
     controls_to_rpm,
     ms_to_s,
     quaternion_wxyz,
+    sample_of,
     s_to_usec,
     sim_time_ms,
     usec_to_s,
@@ -114,8 +116,10 @@ def reference_signal(spec: ScenarioSpec) -> AttitudeSignal:
 def build_control_stack(spec: ScenarioSpec, reference: Callable | None = None) -> ControlStack:
     """Controller (nominal inertia) + mixer (nominal b, d, l) + the scenario's reference."""
     v = spec.vehicle
-    controller = make_controller(spec.controller.name, spec.controller.gains, v.inertia)
     mixer = Mixer(v.arm_length_m, v.thrust_coeff_n_per_rpm2, v.drag_coeff_nm_per_rpm2, v.rotor_min_rpm, v.rotor_max_rpm)
+    noise = spec.sensor_noise
+    info = vehicle_info(mixer, v.hover_thrust_n, noise.angle_std_rad, noise.rate_std_rad_s, spec.control_period_s)
+    controller = make_controller(spec.controller.name, spec.controller.gains, v.inertia, vehicle=info)
     return ControlStack(controller, mixer, reference or reference_signal(spec).eval, v.hover_thrust_n)
 
 
@@ -353,6 +357,10 @@ def build_summary(
             axis: float(np.mean(data[f"sat_{axis}"])) if n else 0.0 for axis in AXES
         },
     }
+    # "gains" has 'auto' where the controller derives a value from the vehicle and the sensor: record it.
+    derived = getattr(build_control_stack(spec).controller, "derived", None)
+    if derived:
+        summary["controller_derived"] = derived
     final = {k: float(v[-1]) for k, v in data.items() if k.startswith("theta") and n}
     if final:
         summary["final_estimates"] = final
@@ -495,9 +503,7 @@ def run_linked(
             except CommandRejected as exc:
                 counts["refused"][exc.reason] += 1
                 continue
-            jj = int(round(usec * 1e-6 * rate))
-            if not (0 <= jj <= k and s_to_usec(ms_to_s(sim_time_ms(jj * period))) == usec):
-                jj = -1
+            jj = sample_of(usec, k, rate)
             sample_t = jj * period if jj >= 0 else usec_to_s(usec)
             if jj != k and too_old(t, sample_t, policy.max_command_age_s):
                 counts["refused"]["too_old"] += 1

@@ -240,7 +240,8 @@ AUDIT = textwrap.dedent("""
     names = [e.name for e in catalog.entries() if "/" in e.name]
     for name in names:
         load_scenario(name)
-    for ctrl in ("aismc", "pid", "smc"):
+    from controller.registry import CONTROLLER_NAMES
+    for ctrl in CONTROLLER_NAMES:
         controller_spec(ctrl)
     from aismc_sitl.compare import scenario_files
     assert len(scenario_files("paper")) == 3
