@@ -157,9 +157,9 @@ import numpy as np
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.link import link_to_dict
-from mavlink_bridge.signals import die_with_parent
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
+from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
@@ -167,9 +167,8 @@ from mavlink_bridge.wire import (
     CommandRejected,
     attitude_fields,
     controls_to_rpm,
-    ms_to_s,
     quaternion_wxyz,
-    s_to_usec,
+    sample_of,
     sim_time_ms,
     usec_to_s,
 )
@@ -481,28 +480,16 @@ class _Logs:
 
 
 def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
-    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``), counted
-    and logged to the tlog as :meth:`Endpoint.send_many` does it.
+    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``).
 
-    Endpoint has no call for pre-framed bytes: this writes through its socket writer (as ``send_many``
-    does) and its tlog file. The frames keep the sequence numbers they were given when offered to the link,
-    so the receiver's sequence-gap loss detection sees what the link lost.
+    The frames keep the sequence numbers they were given when offered to the link
+    (:meth:`Endpoint.frame`), so the receiver's sequence-gap loss detection sees what the link lost.
     """
-    datagram = b"".join(bufs)
-    if len(datagram) > _DATAGRAM_MAX_BYTES and len(bufs) > 1:  # a backlog of many steps: rare
+    if len(bufs) > 1 and sum(map(len, bufs)) > _DATAGRAM_MAX_BYTES:  # a backlog of many steps: rare
         for chunk in _datagram_chunks(bufs):
-            _send_frames(ep, chunk)
+            ep.write_frames(chunk)
         return
-    try:
-        ep._write(datagram)  # noqa: SLF001 (see the docstring)
-    except OSError as exc:
-        ep.stats[f"send_error_{exc.errno}"] += 1
-        return
-    ep.stats["sent"] += len(bufs)
-    tlog = ep._tlog  # noqa: SLF001 (see the docstring)
-    if tlog is not None:
-        stamp = ep.clock_us().to_bytes(8, "big")
-        tlog.write(stamp + stamp.join(bufs))  # one tlog entry per frame, all with the datagram's time stamp
+    ep.write_frames(bufs)
 
 
 def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
@@ -687,10 +674,7 @@ class _Server:
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
-        j = int(round(usec * 1e-6 * self.rate_hz))
-        if 0 <= j <= self.step_k and _answer_usec(j * self.period_s) == usec:
-            return j
-        return -1
+        return sample_of(usec, self.step_k, self.rate_hz)
 
     def _refuse(self, reason: str, detail: str) -> None:
         self.refused[reason] += 1
@@ -708,13 +692,7 @@ class _Server:
     def _offer(self, t_s: float, msg: Any, sample: int, usec: int) -> float | None:
         """Frame ``msg`` now (it takes the next sequence number, as if sent) and offer it to the down
         direction at sim time ``t_s``; the link's fate for it (delivery time s, or None if lost)."""
-        ep = self.endpoint
-        mav = ep.mav
-        codec = ep.codec(msg._header.msgId)  # None for STATUSTEXT (char fields): pymavlink's pack
-        buf = codec.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent) if codec is not None else msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        buf = self.endpoint.frame(msg)
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
@@ -775,44 +753,43 @@ class _Server:
         })
         if self.link_mode == "none" and not self.spec.link.is_ideal:
             self.logs.event(0.0, "link_not_emulated", self._link_summary(False)["note"])
-        previous = _install_signal_handlers(self._on_signal)
-        try:
-            waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
-            if waiting:
-                try:
-                    self._wait_peer()
-                except NoPeerError as exc:
-                    self.logs.event(0.0, "no_peer", str(exc))
-                    self._finish(None, no_peer=str(exc))
-                    raise
-                if self.peer is not None:
-                    self.logs.event(0.0, "peer", self.peer)
-                    self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
-            info = {
-                "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
-                "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
-                "system": o.system_id, "component": o.component_id,
-            }
-            if ready is not None and self.signal is None:
-                ready(info)
-            if self.signal is None:
-                self._loop()
-            status = self.status
-            if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
-                status = ServerStatus.STOPPED
-            return self._finish(status)
-        except NoPeerError:
-            raise
-        except BaseException as exc:
-            self.message = f"error: {type(exc).__name__}: {exc}"
-            self._finish(None, error=self.message)
-            raise
-        finally:
-            _restore_signal_handlers(previous)
-            self.endpoint.stop()
-            self.logs.close()
+        with StopSignals(wakeup=False, on_signal=self._on_signal):  # the current step ends, the logs close
+            try:
+                waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
+                if waiting:
+                    try:
+                        self._wait_peer()
+                    except NoPeerError as exc:
+                        self.logs.event(0.0, "no_peer", str(exc))
+                        self._finish(None, no_peer=str(exc))
+                        raise
+                    if self.peer is not None:
+                        self.logs.event(0.0, "peer", self.peer)
+                        self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
+                info = {
+                    "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
+                    "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
+                    "system": o.system_id, "component": o.component_id,
+                }
+                if ready is not None and self.signal is None:
+                    ready(info)
+                if self.signal is None:
+                    self._loop()
+                status = self.status
+                if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
+                    status = ServerStatus.STOPPED
+                return self._finish(status)
+            except NoPeerError:
+                raise
+            except BaseException as exc:
+                self.message = f"error: {type(exc).__name__}: {exc}"
+                self._finish(None, error=self.message)
+                raise
+            finally:
+                self.endpoint.stop()
+                self.logs.close()
 
-    def _on_signal(self, signum: int, _frame: Any) -> None:
+    def _on_signal(self, signum: int) -> None:
         if self.signal is None:
             self.signal = signum
             self.logs.event(self.step_k * self.period_s, "signal", signal.Signals(signum).name)
@@ -853,19 +830,12 @@ class _Server:
         sample = [att, quat]  # ATTITUDE first: a reader that acts on it has the quaternion already
         down = self.down  # None: no link emulation (ideal link, or realtime)
         link = down is not None
-        offer = self._offer
         if link:
-            # The two per-step messages framed inline (what _offer does, minus the lookups per message).
+            frame = ep.frame
             submit = down.submit
             up_pop = self.up.pop_due  # type: ignore[union-attr]
             accept = self._accept_command
-            att_codec = ep.codec(att._header.msgId)
-            quat_codec = ep.codec(quat._header.msgId)
-            inline = att_codec is not None and quat_codec is not None
-            att_pack = att_codec.pack if att_codec is not None else None
-            quat_pack = quat_codec.pack if quat_codec is not None else None
             att_type, quat_type = att.get_type(), quat.get_type()
-            src_system, src_component = mav.srcSystem, mav.srcComponent
         delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
 
         free = False  # lockstep only: True after a timeout, until the peer answers again
@@ -904,20 +874,10 @@ class _Server:
                 # Offer this step's messages to the link at sim time t, release what is due at t in one
                 # datagram; the peer answers the newest ATTITUDE in it if it is newer than every one
                 # delivered before (its rule), so that is the sample to wait for (want = -1: none).
-                if inline:
-                    seq = mav.seq
-                    abuf = att_pack(att, seq, src_system, src_component)
-                    qbuf = quat_pack(quat, (seq + 1) % 256, src_system, src_component)
-                    mav.seq = (seq + 2) % 256
-                    mav.total_packets_sent += 2
-                    alen = len(abuf)
-                    qlen = len(qbuf)
-                    mav.total_bytes_sent += alen + qlen
-                    delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, alen) is None else 1.0
-                    submit(t, (qbuf, -1, -1), quat_type, qlen)  # only the ATTITUDE decides what the peer answers
-                else:
-                    delivered = 0.0 if offer(t, att, k, ms * 1000) is None else 1.0
-                    offer(t, quat, -1, -1)
+                abuf = frame(att)
+                qbuf = frame(quat)
+                delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, len(abuf)) is None else 1.0
+                submit(t, (qbuf, -1, -1), quat_type, len(qbuf))  # only the ATTITUDE decides what the peer answers
                 if k % steps_per_s == 0:
                     self._heartbeat(_MAV_STATE_ACTIVE, t)
                     self._system_time(t)
@@ -938,7 +898,7 @@ class _Server:
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
-                self.want_usec = want * 1000  # == _answer_usec(t): the ATTITUDE's ms, echoed in us
+                self.want_usec = want * 1000  # == answer_usec(t): the ATTITUDE's ms, echoed in us
                 self.matched = False
                 if free:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
@@ -1217,27 +1177,6 @@ class _Server:
             self.status, self.message, summary, SERVER_COLUMNS, data, self.logs.events, self.peer, self.signal,
             self.logs.out_dir, dict(self.logs.files),
         )
-
-
-def _answer_usec(t_s: float) -> int:
-    """The ``time_usec`` of a command answering the ATTITUDE sent at sim time ``t_s`` (its ms, in us)."""
-    return s_to_usec(ms_to_s(sim_time_ms(t_s)))
-
-
-def _install_signal_handlers(handler: Callable[[int, Any], None]) -> dict[int, Any]:
-    """SIGTERM/SIGINT -> ``handler`` (only possible in the main thread); the previous handlers."""
-    previous: dict[int, Any] = {}
-    try:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: the caller keeps its own handling
-        pass
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, Any]) -> None:
-    for sig, h in previous.items():
-        signal.signal(sig, h)
 
 
 def serve(

@@ -63,9 +63,11 @@ from pymavlink import mavutil
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import PRESETS, DirectionSpec, LinkDirection, LinkSpec, direction_summary, link_to_dict
-from mavlink_bridge.signals import StopSignals, die_with_parent
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
+from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
+from sitl.catalog import is_path_text, resolve_scenario
 from sitl.errors import ScenarioError
 from sitl.runner import derived_seeds
 from sitl.scenario import SCENARIO_KEYS, link_from_mapping, load_yaml
@@ -183,13 +185,19 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
     The file holds a link section exactly as a scenario's ``link:`` (``{preset: NAME, both: {...}, up:
     {...}, down: {...}}``, DirectionSpec field names), either at its top level or under a ``link:`` key
     (so a scenario file can be given; only its ``link`` section is read). It is validated and merged by
-    the scenario loader, so the rules and the messages are the scenario's. Raises :class:`RelayError`
-    naming the value, the file and the key.
+    the scenario loader, so the rules and the messages are the scenario's. A built-in scenario's name
+    (``link/latency-20ms``) stands for its file. Raises :class:`RelayError` naming the value, the file
+    and the key.
     """
     text = os.fspath(value)
     if text in PRESETS:
         return PRESETS[text]
     path = Path(text)
+    if not path.is_file() and not is_path_text(text):
+        try:
+            path = resolve_scenario(text)
+        except ScenarioError:
+            pass  # the message below names the value
     if not path.is_file():
         what = " (it is a directory)" if path.is_dir() else ""
         raise RelayError(f"--link {text!r}: neither a link preset ({', '.join(PRESETS)}) nor a YAML file{what}")
@@ -212,11 +220,6 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
 # The run
 
 
-
-
-def _fileno(ep: Endpoint) -> int:
-    conn = ep.conn
-    return conn.fd if getattr(conn, "fd", None) is not None else conn.port.fileno()
 
 
 def _quantiles(values: Sequence[float]) -> dict[str, float | int | None]:
@@ -271,8 +274,7 @@ class _Path:
         self.received += 1
 
     def has_peer(self) -> bool:
-        conn = self.dst.conn
-        return not (getattr(conn, "udp_server", False) and not conn.clients)
+        return self.dst.has_peer()
 
     def forward(self, t0: float, tlog: Any) -> None:
         """Write every frame due now to ``dst``, joined into datagrams of at most DATAGRAM_MAX_BYTES."""
@@ -442,7 +444,7 @@ class _Relay:
         a, b = self.a, self.b
         assert a is not None and b is not None
         down, up = self.paths
-        by_fd = {_fileno(a): (a, down), _fileno(b): (b, up)}
+        by_fd = {a.fileno(): (a, down), b.fileno(): (b, up)}
         fds = list(by_fd)
         if stop.fd is not None:
             fds.append(stop.fd)

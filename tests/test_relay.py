@@ -26,7 +26,9 @@ os.environ["MAVLINK20"] = "1"  # before any connection is made: pymavlink picks 
 
 from pymavlink import mavutil  # noqa: E402
 
-from mavlink_bridge.link import PRESETS, LinkDirection  # noqa: E402
+from mavlink_bridge.link import LinkDirection
+
+from mavlink_bridge.link_spec import PRESETS  # noqa: E402
 from aismc_sitl.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, RelayOptions, load_link, run_relay  # noqa: E402
 from sitl.runner import derived_seeds  # noqa: E402
 from sitl.scenario import scenario_from_mapping  # noqa: E402
@@ -223,6 +225,14 @@ def test_load_link_preset_and_file_forms_agree_with_the_scenario_loader(tmp_path
     assert load_link(bare) == expected == load_link(str(nested))
     assert expected.down.latency_s == 0.02 and expected.up.jitter.std_s == 0.001  # merged onto the preset
     assert expected.down.per_message["ATTITUDE"].duplicate_p == 0.1
+
+
+def test_load_link_takes_a_builtin_scenario_by_name(tmp_path, monkeypatch):
+    monkeypatch.chdir(tmp_path)  # no scenarios/ folder here: the name is the built-in's
+    assert load_link("link/latency-20ms") == load_link(str(REPO / "scenarios" / "link" / "latency-20ms.yaml"))
+    assert load_link("link/latency-20ms").up.latency_s == 0.02
+    with pytest.raises(RelayError, match="neither a link preset"):
+        load_link("link/latency-21ms")
 
 
 @pytest.mark.parametrize(
