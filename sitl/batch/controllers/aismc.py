@@ -1,0 +1,199 @@
+"""The AISMC of :mod:`controller.aismc` (every preset: corrected/printed law, sign/sat, model/derivative
+acceleration, dead zone, projection, leakage, anti-windup) for N vehicles, axes stacked as ``(3, N)``.
+
+The law, its discretisation and its operation order are the scalar ``_Axis.step``'s, line for line; the
+test ``tests/test_batch_controllers.py`` drives both step for step and holds them together. Mode fields
+(``switching``, ``law``, ``accel_estimate``) are one per batch; every number may differ per vehicle.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from controller.aismc import AISMCGains
+
+from .base import SampleClock, euler_rates_array, stack_vec, uniform_field
+
+__all__ = ["BatchAISMC"]
+
+_PI = math.pi
+_TWO_PI = 2.0 * math.pi
+
+
+def _wrap_row(e: np.ndarray) -> np.ndarray:
+    """wrap_pi of the values outside (-pi, pi] (the others are returned unchanged, as the scalar does)."""
+    out = ~((e > -_PI) & (e <= _PI)) & np.isfinite(e)
+    if not out.any():
+        return e
+    r = np.fmod(e, _TWO_PI)
+    r = np.where(r > _PI, r - _TWO_PI, np.where(r < -_PI, r + _TWO_PI, r))
+    r = np.where(r <= -_PI, _PI, r)
+    return np.where(out, r, e)
+
+
+class BatchAISMC:
+    """N three-axis AISMCs; see the module docstring."""
+
+    name = "aismc"
+    telemetry_keys = ("sigma", "s", "theta0", "theta1", "theta2", "theta3", "theta4")
+
+    def __init__(self, gains: Sequence[AISMCGains], inertia: np.ndarray):
+        n = len(gains)
+        self.switching = uniform_field("switching", "aismc", gains, "switching")
+        self.law = uniform_field("law", "aismc", gains, "law")
+        self.accel_estimate = uniform_field("accel_estimate", "aismc", gains, "accel_estimate")
+        bounded = {g.theta_min is not None for g in gains}
+        if len(bounded) != 1:
+            raise ValueError("controller.gains.theta_min of aismc is null for some vehicles of the batch and set for others")
+        self.l1 = stack_vec(gains, "lambda1")
+        self.l2 = stack_vec(gains, "lambda2")
+        self.c = stack_vec(gains, "c")
+        self.K = stack_vec(gains, "K")
+        self.a = self.l1 + self.c
+        self.beta_e_dot = self.l2 + self.c * self.l1
+        self.beta_e = self.c * self.l2
+        gamma = stack_vec(gains, "gamma")  # (5, N), the same on every axis
+        self.g0, self.g1, self.g2 = gamma[0][None, :], gamma[1][None, :], gamma[2][None, :]
+        self.g3_a = gamma[3][None, :] * self.a
+        self.g4_a = gamma[4][None, :] * self.a
+        self.theta_init = stack_vec(gains, "theta_init")[:, None, :]  # (5, 1, N)
+        self.eps = stack_vec(gains, "boundary_layer")
+        self.dz = stack_vec(gains, "adaptation_dead_zone")
+        self.bounded = bounded.pop()
+        if self.bounded:
+            self.tmin = stack_vec(gains, "theta_min")[:, None, :]
+            self.tmax = stack_vec(gains, "theta_max")[:, None, :]
+        self.leak = stack_vec(gains, "leakage")[None, :]  # (1, N)
+        self.any_leak = bool(np.any(self.leak))
+        self.accel_wc = 2.0 * math.pi * stack_vec(gains, "accel_filter_hz")[None, :]
+        self.inertia = np.asarray(inertia, dtype=float)
+        self.clock = SampleClock(n, stack_vec(gains, "max_dt_s"))
+        self.n = n
+        self.u = np.zeros((3, n))
+        self.v = np.zeros((3, n))
+        self.theta = np.repeat(self.theta_init, 3, axis=1).copy()  # (5, 3, N)
+        self.int_e = np.zeros((3, n))
+        self.e0 = np.zeros((3, n))
+        self.e_prev = np.zeros((3, n))
+        self.started = np.zeros(n, dtype=bool)
+        self.sigma = np.zeros((3, n))
+        self.s = np.zeros((3, n))
+        self.rate_prev = np.zeros((3, n))
+        self.accel_f = np.zeros((3, n))
+        self.last_dtheta = np.zeros((5, 3, n))
+        self.freeze = np.zeros((3, n), dtype=bool)
+
+    def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
+        valid, _first, dt = self.clock.step(t, active)
+        roll, pitch, yaw, p, q, r = meas
+        rates = euler_rates_array(roll, pitch, p, q, r)
+        jx, jy, jz = self.inertia
+        f_gyro = np.stack(((jy - jz) * q * r, (jz - jx) * p * r, (jx - jy) * p * q))
+        angle = meas[:3]
+        x_d, x_d_dot, x_d_ddot, x_d_dddot = ref
+        printed = self.law == "printed"
+        if printed:
+            e = x_d - angle
+            e_dot = x_d_dot - rates
+        else:
+            e = angle - x_d
+            e_dot = rates - x_d_dot
+        e = np.concatenate((e[:2], _wrap_row(e[2:3])))
+        a = self.a
+        vmask = valid[None, :]
+        integ = vmask & self.started[None, :] & (dt > 0.0)[None, :]
+        alpha = np.exp(-a * dt)
+        v_gain = (1.0 - alpha) / a
+        u = np.where(integ, alpha * self.u + v_gain * self.v, self.u)
+        int_e = np.where(integ, self.int_e + 0.5 * (e + self.e_prev) * dt, self.int_e)
+        model = self.accel_estimate == "model"
+        if not model:
+            with np.errstate(divide="ignore", invalid="ignore"):
+                raw = (rates - self.rate_prev) / dt
+            k = 1.0 - np.exp(-self.accel_wc * dt)
+            self.accel_f = np.where(integ, self.accel_f + k * (raw - self.accel_f), self.accel_f)
+        starting = vmask & ~self.started[None, :]
+        e0 = np.where(starting, e, self.e0)
+        accel = (f_gyro + u) / self.inertia if model else self.accel_f
+        l1, l2, c = self.l1, self.l2, self.c
+        e_ddot = x_d_ddot - accel if printed else accel - x_d_ddot
+        s = e_dot + l1 * (e - e0) + l2 * int_e
+        s_dot = e_ddot + l1 * e_dot + l2 * e
+        sigma = s_dot + c * s
+        th = self.theta
+        th0, th1, th2, th3, th4 = th
+        abs_s = np.abs(sigma)
+        if printed:
+            beta = x_d_ddot + l1 * x_d_dot - l2 * x_d + c * (x_d_ddot - l1 * x_d_dot - l2 * x_d)
+            sg = np.sign(sigma)
+            v = -sg * (th1 + th2 + a * (th3 + th4) - th0 * beta) - self.K * abs_s
+            rates_th = (-self.g0 * beta * abs_s, self.g1 * abs_s, self.g2 * abs_s, self.g3_a * abs_s, self.g4_a * abs_s)
+        else:
+            beta = x_d_dddot + a * x_d_ddot - self.beta_e_dot * e_dot - self.beta_e * e
+            if self.switching == "sat":
+                sw = np.clip(sigma / self.eps, -1.0, 1.0)
+            else:
+                sw = np.sign(sigma)
+            gain = self.K + th1 + th2 + a * (th3 + th4)
+            v = th0 * beta - gain * sw
+            adapt = (abs_s > self.dz) & ~self.freeze
+            zero = 0.0
+            rates_th = (
+                np.where(adapt, -self.g0 * beta * sigma, zero),
+                np.where(adapt, self.g1 * abs_s, zero),
+                np.where(adapt, self.g2 * abs_s, zero),
+                np.where(adapt, self.g3_a * abs_s, zero),
+                np.where(adapt, self.g4_a * abs_s, zero),
+            )
+            if self.any_leak:
+                ti = self.theta_init
+                leak = self.leak
+                leaky = leak != 0.0
+                rates_th = (
+                    rates_th[0],
+                    np.where(leaky, rates_th[1] - leak * (th1 - ti[1]), rates_th[1]),
+                    np.where(leaky, rates_th[2] - leak * (th2 - ti[2]), rates_th[2]),
+                    np.where(leaky, rates_th[3] - leak * (th3 - ti[3]), rates_th[3]),
+                    np.where(leaky, rates_th[4] - leak * (th4 - ti[4]), rates_th[4]),
+                )
+        adapt_dt = vmask & (dt > 0.0)[None, :]
+        new = th + np.stack(rates_th) * dt
+        if self.bounded:
+            new = np.where(new < self.tmin, self.tmin, np.where(new > self.tmax, self.tmax, new))
+        self.last_dtheta = np.where(adapt_dt, new - th, self.last_dtheta)
+        self.theta = np.where(adapt_dt, new, th)
+        self.freeze = np.where(vmask, False, self.freeze)
+        self.u = u
+        self.int_e = int_e
+        self.e0 = e0
+        self.started = self.started | valid
+        self.e_prev = np.where(vmask, e, self.e_prev)
+        self.rate_prev = np.where(vmask, rates, self.rate_prev)
+        self.v = np.where(vmask, v, self.v)
+        self.sigma = np.where(vmask, sigma, self.sigma)
+        self.s = np.where(vmask, s, self.s)
+        self.valid = valid
+        return u
+
+    def applied(self, applied: np.ndarray, saturated: np.ndarray, updated: np.ndarray) -> None:
+        """Anti-windup on the saturated axes of the vehicles that updated: u := applied, undo the adaptation."""
+        sat = saturated & updated[None, :]
+        if not sat.any():
+            return
+        self.u = np.where(sat, applied, self.u)
+        self.theta = np.where(sat[None], self.theta - self.last_dtheta, self.theta)
+        self.last_dtheta = np.where(sat[None], 0.0, self.last_dtheta)
+        self.freeze = self.freeze | sat
+
+    def telemetry(self) -> dict[str, np.ndarray]:
+        """Named states per axis, as the scalar telemetry keys (``sigma_roll``, ``theta0_yaw``, ...)."""
+        out: dict[str, np.ndarray] = {}
+        for i, axis in enumerate(("roll", "pitch", "yaw")):
+            out[f"sigma_{axis}"] = self.sigma[i]
+            out[f"s_{axis}"] = self.s[i]
+            for j in range(5):
+                out[f"theta{j}_{axis}"] = self.theta[j, i]
+        return out

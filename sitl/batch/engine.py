@@ -1,0 +1,223 @@
+"""The batched sim-time loop: N scenarios stepped together, every step what one in-process run does.
+
+Contract: ``run_batch(specs)`` runs one :class:`~sitl.spec.ScenarioSpec` per vehicle and returns a
+:class:`BatchResult` with, per vehicle, how the run ended (:data:`STATUS_NAMES`, the in-process
+runner's :class:`~sitl.runner.ExitStatus` names), the steps run, the metrics of
+:mod:`sitl.batch.metrics` and the verdict of its criteria; the time series only when ``series=True``.
+
+Each step ``k`` (``t_k = k T``): measure (:class:`~sitl.batch.sensor.BatchSensor`); without a link the
+controller runs on that sample, with one (any vehicle's link not ideal) the sample goes through
+:class:`~sitl.batch.link.BatchLink` and the controller runs on the newest sample delivered; the mixer
+turns the torque into rotor speeds (anti-windup fed back); the link's up direction and stale policy give
+the speeds applied; one row is logged; the plant advances over ``T``; divergence is checked (the
+runner's rule). A vehicle whose controller returns a non-finite torque stops before its row is logged.
+
+The vehicles of one batch share the step structure and the reference: ``duration_s``,
+``control_rate_hz``, ``physics_dt_s``, ``reference``, the controller's name and mode fields (a
+different value is a ValueError naming the field). Everything else may differ per vehicle.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from typing import Any, Callable, Sequence
+
+import numpy as np
+
+from controller.types import AXES
+
+from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, reference_signal
+from ..spec import ScenarioSpec
+from .controllers import make_batch_controller
+from .link import STATE_CODES, BatchLink, LinkOptions
+from .metrics import MetricAccumulator, verdict
+from .mixer import BatchMixer
+from .plant import BatchPlant
+from .sensor import BatchSensor
+
+__all__ = ["run_batch", "BatchResult", "STATUS_NAMES", "check_batch", "SERIES_COLUMNS"]
+
+STATUS_NAMES = ("completed", "diverged", "controller_fault")
+_COMPLETED, _DIVERGED, _FAULT = 0, 1, 2
+SERIES_COLUMNS = VEHICLE_COLUMNS + CONTROL_COLUMNS
+
+
+@dataclass
+class BatchResult:
+    """Per-vehicle outcome of :func:`run_batch` (arrays indexed by vehicle)."""
+
+    specs: Sequence[ScenarioSpec]
+    status: np.ndarray  # index into STATUS_NAMES
+    steps: np.ndarray  # logged rows
+    metrics: dict[str, np.ndarray]  # name -> (3, N)
+    passed: np.ndarray
+    link: dict[str, np.ndarray] = field(default_factory=dict)
+    series: dict[str, np.ndarray] | None = None  # column -> (n_steps, N); rows past ``steps`` are not logged
+    wall_s: float = 0.0
+    vehicle_steps: int = 0
+
+    @property
+    def diverged(self) -> np.ndarray:
+        return self.status != _COMPLETED
+
+    def series_of(self, i: int) -> dict[str, np.ndarray]:
+        """The time series of vehicle ``i`` as the in-process runner's columns (needs ``series=True``)."""
+        if self.series is None:
+            raise ValueError("run_batch(..., series=True) keeps the time series; this result has none")
+        n = int(self.steps[i])
+        return {c: self.series[c][:n, i].copy() for c in SERIES_COLUMNS}
+
+    def summary_of(self, i: int) -> dict[str, Any]:
+        """Vehicle ``i``'s metrics in the shape of the runner's ``summary.json`` (``axes``, ``passed``, ...)."""
+        axes = {}
+        for a, axis in enumerate(AXES):
+            m = self.metrics
+            axes[axis] = {
+                "rms_u": float(m["rms_u"][a, i]),
+                "rms_error": _none_if_nan(m["rms_error"][a, i]),
+                "max_abs_error": _none_if_nan(m["max_abs_error"][a, i]),
+                "chattering": {"rms_hf": float(m["rms_hf"][a, i]), "tv_per_s": float(m["tv_per_s"][a, i])},
+            }
+        return {
+            "status": STATUS_NAMES[int(self.status[i])],
+            "axes": axes,
+            "diverged": bool(self.diverged[i]),
+            "passed": bool(self.passed[i]),
+            "saturated_fraction": {axis: float(self.metrics["saturated_fraction"][a, i]) for a, axis in enumerate(AXES)},
+            "steps": int(self.steps[i]),
+        }
+
+
+def _none_if_nan(v: float) -> float | None:
+    return None if np.isnan(v) else float(v)
+
+
+def check_batch(specs: Sequence[ScenarioSpec]) -> None:
+    """ValueError naming the first field that must be shared by the vehicles of a batch and is not."""
+    if not specs:
+        raise ValueError("a batch needs at least one scenario")
+    first = specs[0]
+    for name in ("duration_s", "control_rate_hz", "physics_dt_s", "reference"):
+        v0 = getattr(first, name)
+        for s in specs[1:]:
+            if getattr(s, name) != v0:
+                raise ValueError(
+                    f"{name} varies across the batch ({v0!r} vs {getattr(s, name)!r}); the batched engine steps every "
+                    "vehicle together: split the study by it"
+                )
+
+
+def run_batch(
+    specs: Sequence[ScenarioSpec],
+    *,
+    link_options: LinkOptions = LinkOptions(),
+    series: bool = False,
+    progress: Callable[[float], None] | None = None,
+) -> BatchResult:
+    """Run every scenario of ``specs`` as one batch; see the module docstring."""
+    wall0 = time.perf_counter()
+    check_batch(specs)
+    n = len(specs)
+    spec0 = specs[0]
+    period = spec0.control_period_s
+    n_steps = int(round(spec0.duration_s * spec0.control_rate_hz))
+    plant = BatchPlant(specs)
+    sensor = BatchSensor(specs)
+    ctrl = make_batch_controller(specs)
+    mixer = BatchMixer(specs)
+    use_link = not all(s.link.is_ideal for s in specs)
+    link = BatchLink(specs, n_steps, period, link_options, plant_hover(specs), np.array(
+        [s.vehicle.rotor_min_rpm for s in specs])) if use_link else None
+    signal = reference_signal(spec0)
+    ref_table = np.array([[tuple(ax) for ax in signal.eval(k * period)] for k in range(n_steps)])  # (n, 3, 4)
+    ref_table = np.ascontiguousarray(ref_table.transpose(0, 2, 1))  # (n, 4, 3)
+    limit = np.array([s.divergence_limit_rad for s in specs])
+    acc = MetricAccumulator(n, period)
+    alive = np.ones(n, dtype=bool)
+    status = np.zeros(n, dtype=np.int64)
+    held_torque = np.zeros((3, n))
+    held_sat = np.zeros((3, n), dtype=bool)
+    rows = np.arange(n)
+    cols: dict[str, np.ndarray] | None = None
+    if series:
+        cols = {c: np.full((n_steps, n), np.nan) for c in SERIES_COLUMNS}
+    tick = max(1, n_steps // 100)
+    k_done = 0
+    with np.errstate(all="ignore"):
+        for k in range(n_steps):
+            t = k * period
+            x = plant.x
+            rpm_now = plant.rpm
+            meas = sensor.measure(x, k)
+            if link is None:
+                active = alive
+                t_sample = np.full(n, t)
+                ref = ref_table[k][:, :, None]
+                j = None
+                m = meas
+            else:
+                has, j = link.publish(k, meas)
+                active = has & alive
+                m = link.sample(j, has)
+                jj = np.where(has, j, 0)
+                ref = ref_table[jj].transpose(1, 2, 0)
+                t_sample = jj * period
+            torque = ctrl.update(t_sample, active, m, ref)
+            bad = active & ~np.all(np.isfinite(torque), axis=0)
+            if bad.any():
+                status[bad] = _FAULT
+                alive = alive & ~bad
+                acc.finish(bad)
+                active = active & ~bad
+            torque = np.where(active[None, :], torque, 0.0)
+            rpm, applied, sat = mixer.mix(torque)
+            ctrl.applied(applied, sat, active)
+            held_torque = np.where(active[None, :], torque, held_torque)
+            held_sat = np.where(active[None, :], sat, held_sat)
+            if link is None:
+                cmd = rpm
+            else:
+                link.answer(k, rpm, j, active)
+                cmd = link.command(k)
+            acc.add(alive, x, ref_table[k, 0][:, None], held_torque, held_sat)
+            if cols is not None:
+                _record(cols, k, t, x, rpm_now, ref_table[k, 0], held_torque, held_sat, alive)
+            plant.advance(period, cmd)
+            xn = plant.x
+            ok = (np.abs(xn[0]) < limit) & (np.abs(xn[1]) < limit) & np.all(np.isfinite(xn[2:]), axis=0)
+            div = alive & ~ok
+            if div.any():
+                status[div] = _DIVERGED
+                alive = alive & ~div
+                acc.finish(div)
+            k_done = k + 1
+            if progress is not None and k % tick == 0:
+                progress(k / n_steps)
+            if not alive.any():
+                break
+    acc.finish(alive)
+    if progress is not None:
+        progress(1.0)
+    metrics = acc.metrics()
+    passed = verdict([s.criteria for s in specs], status != _COMPLETED, metrics)
+    link_stats: dict[str, np.ndarray] = {}
+    if link is not None:
+        for name, code in STATE_CODES.items():
+            link_stats[f"{name}_s"] = link.state_steps[code] * period
+        link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
+    del rows
+    return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
+                       time.perf_counter() - wall0, int(k_done) * n)
+
+
+def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:
+    """Hover speed of each scenario's nominal vehicle, rpm (the flight model's ``waiting`` and ``hover`` speed)."""
+    return np.array([s.vehicle.hover_rpm for s in specs])
+
+
+def _record(cols: dict[str, np.ndarray], k: int, t: float, x: np.ndarray, rpm: np.ndarray, ref: np.ndarray,
+            torque: np.ndarray, sat: np.ndarray, alive: np.ndarray) -> None:
+    values = [np.full(x.shape[1], t), *x, *rpm, *(np.full(x.shape[1], r) for r in ref), *torque, *sat]
+    for c, v in zip(SERIES_COLUMNS, values):
+        cols[c][k] = np.where(alive, v, np.nan)

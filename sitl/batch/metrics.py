@@ -1,0 +1,148 @@
+"""Run metrics of N vehicles accumulated step by step, without keeping the time series.
+
+Contract: ``MetricAccumulator(n, period_s)``; ``add(rows, x, ref_angle, torque, saturated)`` appends one
+logged row for the vehicles in ``rows`` (``(N,)`` bool); ``finish(rows)`` closes the vehicles that stop
+(diverged, controller fault, end of run). ``metrics()`` then gives, per vehicle and axis, the numbers of
+:func:`sitl.metrics.summarize` over the same rows: ``rms_u``, ``rms_error``, ``max_abs_error`` (NaN where
+the scalar says None), ``chattering.rms_hf`` (the command minus its centred, edge-padded moving average
+over :data:`sitl.metrics.CHATTER_WINDOW_S`, kept in a ring of one window) and ``chattering.tv_per_s``,
+plus ``saturated_fraction``. They equal the scalar's up to rounding in the order of the sums (about 1e-15
+relative). :func:`verdict` applies the scenario's criteria as :func:`sitl.metrics.check_criteria` does.
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Any, Sequence
+
+import numpy as np
+
+from controller.types import AXES
+
+from ..metrics import CHATTER_WINDOW_S
+
+__all__ = ["MetricAccumulator", "verdict", "wrap_error", "METRIC_NAMES"]
+
+METRIC_NAMES = ("rms_u", "rms_error", "max_abs_error", "rms_hf", "tv_per_s", "saturated_fraction")
+
+
+def wrap_error(a: np.ndarray) -> np.ndarray:
+    """The yaw error wrap of :mod:`sitl.metrics` (floor remainder), on arrays."""
+    return -np.remainder(-a + math.pi, 2.0 * math.pi) + math.pi
+
+
+class MetricAccumulator:
+    """Per-vehicle running sums of the run metrics; see the module docstring."""
+
+    def __init__(self, n: int, period_s: float):
+        self.n = n
+        self.period = period_s
+        w = max(1, int(round(CHATTER_WINDOW_S / period_s)))
+        if w % 2 == 0:
+            w += 1
+        self.w = w
+        self.h = w // 2
+        self.rows = np.zeros(n, dtype=np.int64)
+        self.sum_u2 = np.zeros((3, n))
+        self.sum_e2 = np.zeros((3, n))
+        self.n_finite = np.zeros((3, n), dtype=np.int64)
+        self.max_e = np.full((3, n), -np.inf)
+        self.sum_sat = np.zeros((3, n))
+        self.tv = np.zeros((3, n))
+        self.u_prev = np.zeros((3, n))
+        self.ring = np.zeros((w, 3, n))  # the last w commands, positions before row 0 hold row 0 (edge pad)
+        self.sum_hf2 = np.zeros((3, n))
+        self.closed = np.zeros(n, dtype=bool)
+
+    def add(self, rows: np.ndarray, x: np.ndarray, ref_angle: np.ndarray, torque: np.ndarray,
+            saturated: np.ndarray) -> None:
+        """One logged row for the vehicles in ``rows``: true state ``(6, N)``, reference angles, torque, flags."""
+        m = rows[None, :]
+        with np.errstate(invalid="ignore", over="ignore"):
+            err = x[:3] - ref_angle
+            err = np.concatenate((err[:2], wrap_error(err[2:3])))
+            finite = np.isfinite(err) & m
+            e_f = np.where(finite, err, 0.0)
+            self.sum_e2 += e_f * e_f
+            self.n_finite += finite
+            self.max_e = np.where(finite, np.maximum(self.max_e, np.abs(e_f)), self.max_e)
+            u = torque
+            self.sum_u2 += np.where(m, u * u, 0.0)
+            self.sum_sat += np.where(m, saturated, False)
+            started = (self.rows > 0)[None, :]
+            self.tv += np.where(m & started, np.abs(u - self.u_prev), 0.0)
+            self.u_prev = np.where(m, u, self.u_prev)
+            # chattering: fill the ring with row 0 at the first row (edge padding), then push
+            k = self.rows
+            first = rows & (k == 0)
+            if first.any():
+                self.ring = np.where(first[None, None, :], u[None], self.ring)
+            idx = np.flatnonzero(rows)
+            self.ring[k[idx] % self.w, :, idx] = u[:, idx].T
+            self._centre(rows & (k >= self.h), k - self.h)
+        self.rows = self.rows + rows
+
+    def _centre(self, mask: np.ndarray, centre: np.ndarray) -> None:
+        """Accumulate (u_c - window mean)^2 for the vehicles in ``mask`` whose window around ``centre`` is full."""
+        if not mask.any():
+            return
+        idx = np.flatnonzero(mask)
+        win = self.ring[:, :, idx]
+        mean = np.sum(win * (1.0 / self.w), axis=0)
+        uc = win[(centre[idx] % self.w), :, np.arange(len(idx))].T
+        d = uc - mean
+        self.sum_hf2[:, idx] += d * d
+
+    def finish(self, stop: np.ndarray) -> None:
+        """Close the vehicles in ``stop``: the last ``h`` centres, padded with the last command (edge)."""
+        stop = stop & ~self.closed & (self.rows > 0)
+        if not stop.any():
+            self.closed |= stop
+            return
+        idx = np.flatnonzero(stop)
+        last = self.rows[idx] - 1
+        u_last = self.ring[last % self.w, :, idx].T  # (3, len)
+        k = self.rows.copy()
+        for _ in range(self.h):
+            slot = k[idx] % self.w
+            self.ring[slot, :, idx] = u_last.T
+            centre = k - self.h
+            mask = np.zeros(self.n, dtype=bool)
+            mask[idx] = centre[idx] >= 0
+            self._centre(mask, centre)
+            k[idx] += 1
+        self.closed |= stop
+
+    def metrics(self) -> dict[str, np.ndarray]:
+        """Per-axis ``(3, N)`` arrays of :data:`METRIC_NAMES` (NaN where the scalar has None)."""
+        n_rows = self.rows.astype(float)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            rms_u = np.where(n_rows > 0, np.sqrt(self.sum_u2 / n_rows), 0.0)
+            rms_e = np.where(self.n_finite > 0, np.sqrt(self.sum_e2 / self.n_finite), np.nan)
+            max_e = np.where(self.n_finite > 0, self.max_e, np.nan)
+            two = n_rows >= 2
+            duration = np.where(self.rows > 1, (self.rows - 1) * self.period, self.period)
+            rms_hf = np.where(two, np.sqrt(self.sum_hf2 / n_rows), 0.0)
+            tv = np.where(two, self.tv / duration, 0.0)
+            sat = np.where(n_rows > 0, self.sum_sat / n_rows, 0.0)
+        return {"rms_u": rms_u, "rms_error": rms_e, "max_abs_error": max_e, "rms_hf": rms_hf, "tv_per_s": tv,
+                "saturated_fraction": sat}
+
+
+def verdict(criteria: Sequence[Any], diverged: np.ndarray, metrics: dict[str, np.ndarray]) -> np.ndarray:
+    """Pass (True) or fail per vehicle by its scenario's :class:`~sitl.spec.CriteriaSpec` (None: no criteria)."""
+    n = len(criteria)
+    passed = np.ones(n, dtype=bool)
+    for i, c in enumerate(criteria):
+        if c is None:
+            continue
+        ok = True
+        if c.must_not_diverge and diverged[i]:
+            ok = False
+        for key, metric in (("max_rms_error_rad", "rms_error"), ("max_abs_error_rad", "max_abs_error")):
+            for axis, bound in getattr(c, key).items():
+                value = metrics[metric][AXES.index(axis), i]
+                if not (value <= bound):  # NaN (no finite sample) fails, as None does
+                    ok = False
+        passed[i] = ok
+    return passed

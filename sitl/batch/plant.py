@@ -1,0 +1,331 @@
+"""N true vehicles at once: the model of :mod:`sitl.plant` and :mod:`sitl.dynamics` on numpy arrays.
+
+Contract: ``BatchPlant(specs)`` holds one vehicle per :class:`~sitl.spec.ScenarioSpec` (its true
+parameters: the vehicle scaled by the scenario's uncertainty, its faults, its disturbance with the gusts
+drawn by :class:`~sitl.disturbances.DisturbanceModel` from the same seed). ``advance(duration_s,
+rotor_cmd_rpm)`` integrates every vehicle over ``duration_s`` with its four commands ``(4, N)`` rpm held,
+in the same equal RK4 sub-steps as :meth:`sitl.plant.Plant.advance`, in the same arithmetic order
+(faults evaluated at each sub-step start; rotor lag solved exactly at the RK4 stage times; the
+disturbance at the start, middle and end of each sub-step). ``x`` is ``(6, N)``: roll, pitch, yaw
+(unwrapped), p, q, r in rad and rad/s. A vehicle whose integration breaks down gets a non-finite state,
+as the scalar plant's NaN: the engine calls that divergence.
+
+All vehicles of one batch share ``physics_dt_s`` and whether the rotors have a lag (the engine checks).
+"""
+
+from __future__ import annotations
+
+import math
+from typing import Sequence
+
+import numpy as np
+
+from ..disturbances import DisturbanceModel
+from ..runner import derived_seeds
+from ..spec import LossOfEffectiveness, ScenarioSpec, StuckRotor
+
+__all__ = ["BatchPlant", "BatchDisturbance"]
+
+_SQRT2 = math.sqrt(2.0)
+
+
+class BatchDisturbance:
+    """External torques ``(3, N)`` N m of :class:`~sitl.disturbances.DisturbanceModel`, per vehicle.
+
+    ``torque(t_s)`` must be called with non-decreasing ``t_s`` (the plant's stage times are): the gust
+    window moves forward only.
+    """
+
+    def __init__(self, specs: Sequence[ScenarioSpec]):
+        n = len(specs)
+        models = [DisturbanceModel(s.disturbance, derived_seeds(s.seed)[0], s.duration_s) for s in specs]
+        self.constant = np.zeros((3, n))
+        self.amp = np.zeros((3, n))
+        self.omega = np.zeros((3, n))
+        self.phase = np.zeros((3, n))
+        n_steps = max((len(ax.step_t) for m in models for ax in m._axes), default=0)
+        self.step_t = np.full((3, n, max(n_steps, 1)), np.inf)
+        self.step_sum = np.zeros((3, n, max(n_steps, 1) + 1))
+        for i, m in enumerate(models):
+            for a, ax in enumerate(m._axes):
+                self.constant[a, i] = ax.constant
+                self.amp[a, i] = ax.amp
+                self.omega[a, i] = ax.omega
+                self.phase[a, i] = ax.phase
+                k = len(ax.step_t)
+                self.step_t[a, i, :k] = ax.step_t
+                self.step_sum[a, i, : k + 1] = ax.step_sum
+                self.step_sum[a, i, k + 1:] = ax.step_sum[-1]
+        self.has_sine = bool(np.any(self.amp != 0.0))
+        self.has_steps = n_steps > 0
+        self.is_zero = all(m.is_zero for m in models)
+        # Gusts: per vehicle, sorted starts and peaks, padded with +inf starts; a window of ``width`` gusts
+        # from ``lo`` covers every gust that can be active at once.
+        gusts = [m.gusts for m in models]
+        g_max = max((len(g) for g in gusts), default=0)
+        self.has_gusts = g_max > 0
+        if self.has_gusts:
+            d = {m._gust_d for m in models if m.gusts}
+            if len(d) != 1:
+                raise ValueError("disturbance.gusts.duration_s varies across the batch; the batched engine needs one")
+            self.gust_d = d.pop()
+            self.gust_w = 2.0 * math.pi / self.gust_d
+            width = 1
+            self.g_start = np.full((n, g_max + 1), np.inf)
+            self.g_peak = np.zeros((3, n, g_max + 1))
+            for i, g in enumerate(gusts):
+                if not g:
+                    continue
+                starts = np.array([x[0] for x in g])
+                self.g_start[i, : len(g)] = starts
+                self.g_peak[:, i, : len(g)] = np.array([x[1:] for x in g]).T
+                # most gusts whose starts lie within one gust duration (plus a sub-step of margin)
+                ends = np.searchsorted(starts, starts + self.gust_d + 1.0, side="right")
+                width = max(width, int(np.max(ends - np.arange(len(g)))))
+            self.g_width = width
+            self.g_lo = np.zeros(n, dtype=np.int64)
+            self._rows = np.arange(n)[:, None]
+
+    def torque(self, t_s: float) -> np.ndarray | None:
+        """External torque at ``t_s`` as ``(3, N)`` N m; None when it is zero for every vehicle."""
+        if self.is_zero:
+            return None
+        d = self.constant.copy()
+        if self.has_sine:
+            d += self.amp * np.sin(self.omega * t_s + self.phase)
+        if self.has_steps:
+            idx = np.sum(self.step_t <= t_s, axis=2)  # bisect_right
+            d += np.take_along_axis(self.step_sum, idx[..., None], axis=2)[..., 0]
+        if self.has_gusts:
+            lo = self.g_lo
+            start = self.g_start
+            # move each window forward past the gusts that ended before t - D
+            while True:
+                behind = start[self._rows[:, 0], lo] < t_s - self.gust_d
+                if not behind.any():
+                    break
+                lo = lo + behind
+            self.g_lo = lo
+            cols = lo[:, None] + np.arange(self.g_width)[None, :]
+            cols = np.minimum(cols, start.shape[1] - 1)
+            s = start[self._rows, cols]
+            active = (s >= t_s - self.gust_d) & (s <= t_s)
+            half = np.where(active, 0.5 * (1.0 - np.cos(self.gust_w * (t_s - np.where(active, s, t_s)))), 0.0)
+            for a in range(3):
+                peak = self.g_peak[a][self._rows, cols]
+                contrib = half * peak
+                for j in range(self.g_width):  # in gust order, as the scalar sum
+                    d[a] += contrib[:, j]
+        return d
+
+
+class BatchPlant:
+    """The true attitude dynamics of N vehicles; see the module docstring."""
+
+    def __init__(self, specs: Sequence[ScenarioSpec]):
+        n = len(specs)
+        if n == 0:
+            raise ValueError("a batch needs at least one vehicle")
+        dts = {s.physics_dt_s for s in specs}
+        if len(dts) != 1:
+            raise ValueError("physics_dt_s varies across the batch; the batched engine steps every vehicle together")
+        self.physics_dt_s = dts.pop()
+        trues = [s.vehicle.scaled(s.uncertainty.inertia_scale, s.uncertainty.thrust_coeff_scale,
+                                  s.uncertainty.drag_coeff_scale) for s in specs]
+        taus = [v.motor_time_constant_s for v in trues]
+        if any(t is None for t in taus) and not all(t is None for t in taus):
+            raise ValueError("vehicle.motor_time_constant is set for some vehicles of the batch and null for others")
+        self.lag = taus[0] is not None
+        jx = np.array([v.jx_kg_m2 for v in trues])
+        jy = np.array([v.jy_kg_m2 for v in trues])
+        jz = np.array([v.jz_kg_m2 for v in trues])
+        # rk4_coefficients, the same expressions
+        self.ax, self.ay, self.az = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
+        self.ix, self.iy, self.iz = 1.0 / jx, 1.0 / jy, 1.0 / jz
+        self.s = np.array([v.thrust_coeff_n_per_rpm2 * v.arm_length_m / _SQRT2 for v in trues])
+        self.d = np.array([v.drag_coeff_nm_per_rpm2 for v in trues])
+        self.lo = np.array([v.rotor_min_rpm for v in trues])
+        self.hi = np.array([v.rotor_max_rpm for v in trues])
+        self.tau = np.array([t for t in taus]) if self.lag else None
+        self.hover = np.array([v.hover_rpm for v in trues])
+        self.disturbance = BatchDisturbance(specs)
+        self._faults(specs)
+        self.n = n
+        self.x = np.zeros((6, n))
+        self.rpm = np.tile(self.hover, (4, 1))
+        self.t_s = 0.0  # accumulated as the scalar plant does (t + duration per advance), not k * T
+
+    def _faults(self, specs: Sequence[ScenarioSpec]) -> None:
+        """Faults as padded slots sorted by start time per vehicle (the scalar plant's order)."""
+        faults = [sorted(s.faults, key=lambda f: f.t_s) for s in specs]
+        m = max((len(f) for f in faults), default=0)
+        n = len(specs)
+        self.n_faults = m
+        self.f_t = np.full((m, n), np.inf)
+        self.f_rotor = np.zeros((m, n), dtype=np.int64)
+        self.f_loss = np.zeros((m, n))  # LossOfEffectiveness: the factor 1 - loss
+        self.f_stuck = np.zeros((m, n), dtype=bool)
+        self.f_speed = np.zeros((m, n))
+        for i, fs in enumerate(faults):
+            for j, f in enumerate(fs):
+                if isinstance(f, LossOfEffectiveness):
+                    self.f_loss[j, i] = 1.0 - f.loss
+                elif isinstance(f, StuckRotor):
+                    self.f_stuck[j, i] = True
+                    self.f_speed[j, i] = float(f.speed_rpm)
+                else:
+                    raise TypeError(f"faults[{j}]: expected LossOfEffectiveness or StuckRotor, got {type(f).__name__}")
+                self.f_t[j, i] = f.t_s
+                self.f_rotor[j, i] = f.rotor - 1
+
+    def _fault_state(self, t_s: float) -> tuple[np.ndarray | None, np.ndarray | None]:
+        """Per-rotor effectiveness ``(4, N)`` and stuck speed (NaN = not stuck) at ``t_s`` (None: no fault yet)."""
+        if self.n_faults == 0:
+            return None, None
+        started = self.f_t <= t_s
+        if not started.any():
+            return None, None
+        eff = np.ones((4, self.n))
+        stuck = np.full((4, self.n), np.nan)
+        for j in range(self.n_faults):
+            on = started[j]
+            if not on.any():
+                continue
+            for r in range(4):
+                here = on & (self.f_rotor[j] == r)
+                if not here.any():
+                    continue
+                loe = here & ~self.f_stuck[j]
+                eff[r] = np.where(loe, eff[r] * self.f_loss[j], eff[r])
+                st = here & self.f_stuck[j]
+                stuck[r] = np.where(st, self.f_speed[j], stuck[r])
+        return eff, (stuck if not np.isnan(stuck).all() else None)
+
+    def _rotor_torque(self, eff: np.ndarray | None, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        if eff is None:
+            q1, q2, q3, q4 = w[0] * w[0], w[1] * w[1], w[2] * w[2], w[3] * w[3]
+        else:
+            q1, q2, q3, q4 = eff[0] * w[0] * w[0], eff[1] * w[1] * w[1], eff[2] * w[2] * w[2], eff[3] * w[3] * w[3]
+        s, d = self.s, self.d
+        return s * (q2 + q3 - q1 - q4), s * (q1 + q3 - q2 - q4), d * (q3 + q4 - q1 - q2)
+
+    def advance(self, duration_s: float, rotor_cmd_rpm: np.ndarray) -> None:
+        """Integrate from :attr:`t_s` over ``duration_s`` (s) with ``rotor_cmd_rpm`` ``(4, N)`` held."""
+        t_s = self.t_s
+        n_sub = math.ceil(duration_s / self.physics_dt_s - 1e-9)
+        if n_sub <= 0:
+            if duration_s == 0.0:
+                return
+            n_sub = 1
+        h = duration_s / n_sub
+        cmd = np.minimum(np.maximum(rotor_cmd_rpm, self.lo), self.hi)
+        dist = self.disturbance
+        with np.errstate(all="ignore"):
+            for i in range(n_sub):
+                t = t_s + i * h
+                eff, stuck = self._fault_state(t)
+                c = cmd if stuck is None else np.where(np.isnan(stuck), cmd, stuck)
+                if not self.lag:
+                    u = self._rotor_torque(eff, c)
+                    d0 = dist.torque(t)
+                    if d0 is None:
+                        u0 = um = u1 = u
+                    else:
+                        dm = dist.torque(t + 0.5 * h)
+                        d1 = dist.torque(t + h)
+                        u0 = (u[0] + d0[0], u[1] + d0[1], u[2] + d0[2])
+                        um = (u[0] + dm[0], u[1] + dm[1], u[2] + dm[2])
+                        u1 = (u[0] + d1[0], u[1] + d1[1], u[2] + d1[2])
+                    self._rk4(u0, um, u1, h)
+                    self.rpm = c
+                else:
+                    w = self.rpm if stuck is None else np.where(np.isnan(stuck), self.rpm, c)
+                    decay_end = np.exp(-h / self.tau)
+                    decay_mid = np.exp(-0.5 * h / self.tau)
+                    wm = c + (w - c) * decay_mid
+                    w1 = c + (w - c) * decay_end
+                    u0 = self._rotor_torque(eff, w)
+                    um = self._rotor_torque(eff, wm)
+                    u1 = self._rotor_torque(eff, w1)
+                    d0 = dist.torque(t)
+                    if d0 is not None:
+                        dm = dist.torque(t + 0.5 * h)
+                        d1 = dist.torque(t + h)
+                        u0 = (u0[0] + d0[0], u0[1] + d0[1], u0[2] + d0[2])
+                        um = (um[0] + dm[0], um[1] + dm[1], um[2] + dm[2])
+                        u1 = (u1[0] + d1[0], u1[1] + d1[1], u1[2] + d1[2])
+                    self.rpm = w1
+                    self._rk4(u0, um, u1, h)
+        self.t_s = t_s + duration_s
+
+    def _rk4(self, u0: Sequence[np.ndarray], um: Sequence[np.ndarray], u1: Sequence[np.ndarray], h: float) -> None:
+        """:func:`sitl.dynamics.rk4_step_coeffs` on arrays, stage for stage."""
+        phi, theta, psi, p, q, r = self.x
+        ax, ay, az, ix, iy, iz = self.ax, self.ay, self.az, self.ix, self.iy, self.iz
+        hh = 0.5 * h
+        wr0, wp0, wy0 = u0[0] * ix, u0[1] * iy, u0[2] * iz
+        if um is u0:
+            wrm, wpm, wym = wr0, wp0, wy0
+        else:
+            wrm, wpm, wym = um[0] * ix, um[1] * iy, um[2] * iz
+        if u1 is u0:
+            wr1, wp1, wy1 = wr0, wp0, wy0
+        else:
+            wr1, wp1, wy1 = u1[0] * ix, u1[1] * iy, u1[2] * iz
+        sin, cos = np.sin, np.cos
+
+        sp, cp = sin(phi), cos(phi)
+        k = q * sp + r * cp
+        ct = cos(theta)
+        a1 = p + k * sin(theta) / ct
+        b1 = q * cp - r * sp
+        c1 = k / ct
+        d1 = ax * q * r + wr0
+        e1 = ay * p * r + wp0
+        f1 = az * p * q + wy0
+
+        f_phi, f_th = phi + hh * a1, theta + hh * b1
+        fp, fq, fr = p + hh * d1, q + hh * e1, r + hh * f1
+        sp, cp = sin(f_phi), cos(f_phi)
+        k = fq * sp + fr * cp
+        ct = cos(f_th)
+        a2 = fp + k * sin(f_th) / ct
+        b2 = fq * cp - fr * sp
+        c2 = k / ct
+        d2 = ax * fq * fr + wrm
+        e2 = ay * fp * fr + wpm
+        f2 = az * fp * fq + wym
+
+        f_phi, f_th = phi + hh * a2, theta + hh * b2
+        fp, fq, fr = p + hh * d2, q + hh * e2, r + hh * f2
+        sp, cp = sin(f_phi), cos(f_phi)
+        k = fq * sp + fr * cp
+        ct = cos(f_th)
+        a3 = fp + k * sin(f_th) / ct
+        b3 = fq * cp - fr * sp
+        c3 = k / ct
+        d3 = ax * fq * fr + wrm
+        e3 = ay * fp * fr + wpm
+        f3 = az * fp * fq + wym
+
+        f_phi, f_th = phi + h * a3, theta + h * b3
+        fp, fq, fr = p + h * d3, q + h * e3, r + h * f3
+        sp, cp = sin(f_phi), cos(f_phi)
+        k = fq * sp + fr * cp
+        ct = cos(f_th)
+        a4 = fp + k * sin(f_th) / ct
+        b4 = fq * cp - fr * sp
+        c4 = k / ct
+        d4 = ax * fq * fr + wr1
+        e4 = ay * fp * fr + wp1
+        f4 = az * fp * fq + wy1
+
+        h6 = h / 6.0
+        self.x = np.stack((
+            phi + h6 * (a1 + 2.0 * (a2 + a3) + a4),
+            theta + h6 * (b1 + 2.0 * (b2 + b3) + b4),
+            psi + h6 * (c1 + 2.0 * (c2 + c3) + c4),
+            p + h6 * (d1 + 2.0 * (d2 + d3) + d4),
+            q + h6 * (e1 + 2.0 * (e2 + e3) + e4),
+            r + h6 * (f1 + 2.0 * (f2 + f3) + f4),
+        ))
