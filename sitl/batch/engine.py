@@ -55,7 +55,8 @@ class BatchResult:
     link: dict[str, np.ndarray] = field(default_factory=dict)
     series: dict[str, np.ndarray] | None = None  # column -> (n_steps, N); rows past ``steps`` are not logged
     wall_s: float = 0.0
-    vehicle_steps: int = 0
+    vehicle_steps: int = 0  # steps run times vehicles (the steps of the longest run)
+    loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
 
     @property
     def diverged(self) -> np.ndarray:
@@ -144,6 +145,7 @@ def run_batch(
         cols = {c: np.full((n_steps, n), np.nan) for c in SERIES_COLUMNS}
     tick = max(1, n_steps // 100)
     k_done = 0
+    loop0 = time.perf_counter()
     with np.errstate(all="ignore"):
         for k in range(n_steps):
             t = k * period
@@ -180,7 +182,7 @@ def run_batch(
             else:
                 link.answer(k, rpm, j, active)
                 cmd = link.command(k)
-            acc.add(alive, x, ref_table[k, 0][:, None], held_torque, held_sat)
+            acc.add(k, alive, x, ref_table[k, 0][:, None], held_torque, held_sat)
             if cols is not None:
                 _record(cols, k, t, x, rpm_now, ref_table[k, 0], held_torque, held_sat, alive)
             plant.advance(period, cmd)
@@ -197,6 +199,7 @@ def run_batch(
             if not alive.any():
                 break
     acc.finish(alive)
+    loop_s = time.perf_counter() - loop0
     if progress is not None:
         progress(1.0)
     metrics = acc.metrics()
@@ -208,7 +211,7 @@ def run_batch(
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
     del rows
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
-                       time.perf_counter() - wall0, int(k_done) * n)
+                       time.perf_counter() - wall0, int(k_done) * n, loop_s)
 
 
 def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:

@@ -40,8 +40,8 @@ import numpy as np
 from mavlink_bridge.counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, uniform_array
 from mavlink_bridge.link import DirectionSpec, _truncnorm_from_uniform
 
-from ..runner import derived_seeds
 from ..spec import ScenarioSpec
+from .plant import seeds_of
 
 __all__ = [
     "LinkOptions",
@@ -227,7 +227,7 @@ class BatchLink:
         self.n_steps = n_steps
         self.period = period_s
         self.o = options
-        seeds = [derived_seeds(s.seed) for s in specs]
+        seeds = [seeds_of(s.seed) for s in specs]
         self.down = _Direction([s.link.down for s in specs], np.array([x[3] for x in seeds], dtype=np.uint64),
                                STREAM_LINK_DOWN)
         self.up = _Direction([s.link.up for s in specs], np.array([x[2] for x in seeds], dtype=np.uint64),

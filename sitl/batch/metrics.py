@@ -1,12 +1,12 @@
 """Run metrics of N vehicles accumulated step by step, without keeping the time series.
 
-Contract: ``MetricAccumulator(n, period_s)``; ``add(rows, x, ref_angle, torque, saturated)`` appends one
-logged row for the vehicles in ``rows`` (``(N,)`` bool); ``finish(rows)`` closes the vehicles that stop
+Contract: ``MetricAccumulator(n, period_s)``; ``add(k, rows, x, ref_angle, torque, saturated)`` appends
+logged row ``k`` for the vehicles in ``rows`` (``(N,)`` bool; each has logged rows ``0..k-1``); ``finish(rows)`` closes the vehicles that stop
 (diverged, controller fault, end of run). ``metrics()`` then gives, per vehicle and axis, the numbers of
 :func:`sitl.metrics.summarize` over the same rows: ``rms_u``, ``rms_error``, ``max_abs_error`` (NaN where
 the scalar says None), ``chattering.rms_hf`` (the command minus its centred, edge-padded moving average
 over :data:`sitl.metrics.CHATTER_WINDOW_S`, kept in a ring of one window) and ``chattering.tv_per_s``,
-plus ``saturated_fraction``. They equal the scalar's up to rounding in the order of the sums (about 1e-15
+plus ``saturated_fraction``. They equal the scalar's up to rounding in the order of the sums (the moving average is a running sum: about 1e-12
 relative). :func:`verdict` applies the scenario's criteria as :func:`sitl.metrics.check_criteria` does.
 """
 
@@ -52,66 +52,73 @@ class MetricAccumulator:
         self.u_prev = np.zeros((3, n))
         self.ring = np.zeros((w, 3, n))  # the last w commands, positions before row 0 hold row 0 (edge pad)
         self.sum_hf2 = np.zeros((3, n))
+        self.win_sum = np.zeros((3, n))
         self.closed = np.zeros(n, dtype=bool)
 
-    def add(self, rows: np.ndarray, x: np.ndarray, ref_angle: np.ndarray, torque: np.ndarray,
+    def add(self, k: int, rows: np.ndarray, x: np.ndarray, ref_angle: np.ndarray, torque: np.ndarray,
             saturated: np.ndarray) -> None:
-        """One logged row for the vehicles in ``rows``: true state ``(6, N)``, reference angles, torque, flags."""
-        m = rows[None, :]
+        """Row ``k`` for the vehicles in ``rows`` (every one of them has logged rows 0..k-1): true state
+        ``(6, N)``, reference angles ``(3, 1)`` or ``(3, N)``, torque ``(3, N)`` and saturation flags."""
+        every = bool(rows.all())
+        m = True if every else rows[None, :]
         with np.errstate(invalid="ignore", over="ignore"):
             err = x[:3] - ref_angle
-            err = np.concatenate((err[:2], wrap_error(err[2:3])))
-            finite = np.isfinite(err) & m
-            e_f = np.where(finite, err, 0.0)
-            self.sum_e2 += e_f * e_f
-            self.n_finite += finite
-            self.max_e = np.where(finite, np.maximum(self.max_e, np.abs(e_f)), self.max_e)
-            u = torque
-            self.sum_u2 += np.where(m, u * u, 0.0)
-            self.sum_sat += np.where(m, saturated, False)
-            started = (self.rows > 0)[None, :]
-            self.tv += np.where(m & started, np.abs(u - self.u_prev), 0.0)
-            self.u_prev = np.where(m, u, self.u_prev)
-            # chattering: fill the ring with row 0 at the first row (edge padding), then push
-            k = self.rows
-            first = rows & (k == 0)
-            if first.any():
-                self.ring = np.where(first[None, None, :], u[None], self.ring)
-            idx = np.flatnonzero(rows)
-            self.ring[k[idx] % self.w, :, idx] = u[:, idx].T
-            self._centre(rows & (k >= self.h), k - self.h)
+            err[2] = wrap_error(err[2])
+            finite = np.isfinite(err) if every else np.isfinite(err) & m
+            if finite.all():
+                self.sum_e2 += err * err
+                self.n_finite += 1
+                np.maximum(self.max_e, np.abs(err), out=self.max_e)
+            else:
+                e_f = np.where(finite, err, 0.0)
+                self.sum_e2 += e_f * e_f
+                self.n_finite += finite
+                self.max_e = np.where(finite, np.maximum(self.max_e, np.abs(e_f)), self.max_e)
+            u = torque if every else np.where(m, torque, 0.0)
+            self.sum_u2 += u * u
+            self.sum_sat += saturated if every else saturated & m
+            if k > 0:
+                self.tv += np.abs(u - self.u_prev) if every else np.where(m, np.abs(u - self.u_prev), 0.0)
+            self.u_prev = u if every else np.where(m, u, self.u_prev)
+            # chattering: ring of the last w commands (edge-padded with row 0), running window sum
+            w = self.w
+            if k == 0:
+                self.ring[:] = u[None] if every else np.where(m[None], u[None], self.ring)
+                self.win_sum = np.sum(self.ring * (1.0 / w), axis=0)
+            slot = k % w
+            old = self.ring[slot]
+            new = u if every else np.where(m, u, old)
+            self.win_sum = self.win_sum + (new - old) * (1.0 / w) if k > 0 else self.win_sum
+            self.ring[slot] = new
+            if k >= self.h:
+                d = self.ring[(k - self.h) % w] - self.win_sum
+                self.sum_hf2 += d * d if every else np.where(m, d * d, 0.0)
         self.rows = self.rows + rows
 
-    def _centre(self, mask: np.ndarray, centre: np.ndarray) -> None:
-        """Accumulate (u_c - window mean)^2 for the vehicles in ``mask`` whose window around ``centre`` is full."""
-        if not mask.any():
-            return
-        idx = np.flatnonzero(mask)
-        win = self.ring[:, :, idx]
-        mean = np.sum(win * (1.0 / self.w), axis=0)
-        uc = win[(centre[idx] % self.w), :, np.arange(len(idx))].T
-        d = uc - mean
-        self.sum_hf2[:, idx] += d * d
-
     def finish(self, stop: np.ndarray) -> None:
-        """Close the vehicles in ``stop``: the last ``h`` centres, padded with the last command (edge)."""
-        stop = stop & ~self.closed & (self.rows > 0)
+        """Close the vehicles in ``stop``: their last ``h`` centres, padded with their last command (edge).
+
+        Every vehicle in ``stop`` has the same number of rows (they stop at the same step)."""
+        stop = stop & ~self.closed
+        self.closed |= stop
+        stop = stop & (self.rows > 0)
         if not stop.any():
-            self.closed |= stop
             return
         idx = np.flatnonzero(stop)
-        last = self.rows[idx] - 1
-        u_last = self.ring[last % self.w, :, idx].T  # (3, len)
-        k = self.rows.copy()
-        for _ in range(self.h):
-            slot = k[idx] % self.w
-            self.ring[slot, :, idx] = u_last.T
-            centre = k - self.h
-            mask = np.zeros(self.n, dtype=bool)
-            mask[idx] = centre[idx] >= 0
-            self._centre(mask, centre)
-            k[idx] += 1
-        self.closed |= stop
+        k = int(self.rows[idx[0]])  # the next row index, the same for every vehicle stopping now
+        w = self.w
+        ring = self.ring[:, :, idx]
+        win = self.win_sum[:, idx]
+        u_last = ring[(k - 1) % w]
+        acc = np.zeros_like(win)
+        for kk in range(k, k + self.h):
+            slot = kk % w
+            win = win + (u_last - ring[slot]) * (1.0 / w)
+            ring[slot] = u_last
+            if kk >= self.h:
+                d = ring[(kk - self.h) % w] - win
+                acc += d * d
+        self.sum_hf2[:, idx] += acc
 
     def metrics(self) -> dict[str, np.ndarray]:
         """Per-axis ``(3, N)`` arrays of :data:`METRIC_NAMES` (NaN where the scalar has None)."""

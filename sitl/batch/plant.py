@@ -15,6 +15,7 @@ All vehicles of one batch share ``physics_dt_s`` and whether the rotors have a l
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import Sequence
 
@@ -24,7 +25,10 @@ from ..disturbances import DisturbanceModel
 from ..runner import derived_seeds
 from ..spec import LossOfEffectiveness, ScenarioSpec, StuckRotor
 
-__all__ = ["BatchPlant", "BatchDisturbance"]
+__all__ = ["BatchPlant", "BatchDisturbance", "seeds_of"]
+
+# derived_seeds per scenario seed, computed once per seed (the plant, the sensor and the link all need them)
+seeds_of = functools.lru_cache(maxsize=1 << 17)(derived_seeds)
 
 _SQRT2 = math.sqrt(2.0)
 
@@ -38,7 +42,7 @@ class BatchDisturbance:
 
     def __init__(self, specs: Sequence[ScenarioSpec]):
         n = len(specs)
-        models = [DisturbanceModel(s.disturbance, derived_seeds(s.seed)[0], s.duration_s) for s in specs]
+        models = [DisturbanceModel(s.disturbance, seeds_of(s.seed)[0], s.duration_s) for s in specs]
         self.constant = np.zeros((3, n))
         self.amp = np.zeros((3, n))
         self.omega = np.zeros((3, n))

@@ -20,8 +20,8 @@ import numpy as np
 
 from mavlink_bridge.counter_rng import STREAM_SENSOR, counter, normal_array
 
-from ..runner import derived_seeds
 from ..spec import ScenarioSpec
+from .plant import seeds_of
 
 __all__ = ["BatchSensor", "SENSOR_WIDTH", "scalar_noise", "wrap_pi_array"]
 
@@ -60,7 +60,7 @@ class BatchSensor:
                 self.std[3:, i] = ns.rate_std_rad_s
         self.enabled = bool(np.any(self.bias) or np.any(self.std))
         self.noisy = bool(np.any(self.std))
-        self.seeds = np.array([derived_seeds(s.seed)[1] for s in specs], dtype=np.uint64)
+        self.seeds = np.array([seeds_of(s.seed)[1] for s in specs], dtype=np.uint64)
         self._slots = np.arange(SENSOR_WIDTH, dtype=np.uint64)[:, None]
 
     def measure(self, x: np.ndarray, step: int) -> np.ndarray:

@@ -32,6 +32,15 @@ class UnsupportedController(ValueError):
     """The controller has no batched implementation (the scalar engine runs it)."""
 
 
+def _key(mapping: Any) -> object | None:
+    try:
+        key = tuple(sorted(mapping.items()))
+        hash(key)
+        return key
+    except TypeError:
+        return None
+
+
 def make_batch_controller(specs: Sequence[ScenarioSpec]) -> Any:
     """The batched controller of ``specs`` (one controller name; gains may differ per vehicle)."""
     names = {s.controller.name for s in specs}
@@ -44,6 +53,15 @@ def make_batch_controller(specs: Sequence[ScenarioSpec]) -> Any:
             f"controller.name: {name!r} has no batched implementation (batched: {sorted(BATCHED)}); "
             "run it with the scalar engine (aismc-sitl run / sweep)"
         )
-    gains = [gains_from_mapping(name, s.controller.gains) for s in specs]
+    cache: dict[object, Any] = {}
+    gains = []
+    for s in specs:  # one gains object per distinct mapping (a study usually varies none)
+        key = _key(s.controller.gains)
+        g = cache.get(key) if key is not None else None
+        if g is None:
+            g = gains_from_mapping(name, s.controller.gains)
+            if key is not None:
+                cache[key] = g
+        gains.append(g)
     inertia = np.array([s.vehicle.inertia for s in specs], dtype=float).T
     return cls(gains, inertia)

@@ -59,6 +59,9 @@ class BatchAISMC:
         self.g0, self.g1, self.g2 = gamma[0][None, :], gamma[1][None, :], gamma[2][None, :]
         self.g3_a = gamma[3][None, :] * self.a
         self.g4_a = gamma[4][None, :] * self.a
+        self._g14 = np.stack((np.broadcast_to(self.g1, self.a.shape), np.broadcast_to(self.g2, self.a.shape),
+                              self.g3_a, self.g4_a))
+        self._dt_cache: tuple[float, np.ndarray, np.ndarray] | None = None
         self.theta_init = stack_vec(gains, "theta_init")[:, None, :]  # (5, 1, N)
         self.eps = stack_vec(gains, "boundary_layer")
         self.dz = stack_vec(gains, "adaptation_dead_zone")
@@ -86,8 +89,20 @@ class BatchAISMC:
         self.last_dtheta = np.zeros((5, 3, n))
         self.freeze = np.zeros((3, n), dtype=bool)
 
+    def _decay(self, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """``exp(-a dt)`` and ``(1 - exp(-a dt)) / a`` per axis and vehicle; exp only where dt is new."""
+        d0 = dt[0]
+        if self._dt_cache is not None and self._dt_cache[0] == d0 and np.all(dt == d0):
+            return self._dt_cache[1], self._dt_cache[2]
+        alpha = np.exp(-self.a * dt)
+        v_gain = (1.0 - alpha) / self.a
+        if np.all(dt == d0):
+            self._dt_cache = (d0, alpha, v_gain)
+        return alpha, v_gain
+
     def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
         valid, _first, dt = self.clock.step(t, active)
+        every = bool(valid.all())
         roll, pitch, yaw, p, q, r = meas
         rates = euler_rates_array(roll, pitch, p, q, r)
         jx, jy, jz = self.inertia
@@ -101,22 +116,30 @@ class BatchAISMC:
         else:
             e = angle - x_d
             e_dot = rates - x_d_dot
-        e = np.concatenate((e[:2], _wrap_row(e[2:3])))
+        e[2] = _wrap_row(e[2])
         a = self.a
         vmask = valid[None, :]
-        integ = vmask & self.started[None, :] & (dt > 0.0)[None, :]
-        alpha = np.exp(-a * dt)
-        v_gain = (1.0 - alpha) / a
-        u = np.where(integ, alpha * self.u + v_gain * self.v, self.u)
-        int_e = np.where(integ, self.int_e + 0.5 * (e + self.e_prev) * dt, self.int_e)
+        started = self.started
+        positive = dt > 0.0
+        alpha, v_gain = self._decay(dt)
+        if every and started.all() and positive.all():
+            u = alpha * self.u + v_gain * self.v
+            int_e = self.int_e + 0.5 * (e + self.e_prev) * dt
+            integ = True
+        else:
+            integ = vmask & (started & positive)[None, :]
+            u = np.where(integ, alpha * self.u + v_gain * self.v, self.u)
+            int_e = np.where(integ, self.int_e + 0.5 * (e + self.e_prev) * dt, self.int_e)
         model = self.accel_estimate == "model"
         if not model:
             with np.errstate(divide="ignore", invalid="ignore"):
                 raw = (rates - self.rate_prev) / dt
             k = 1.0 - np.exp(-self.accel_wc * dt)
             self.accel_f = np.where(integ, self.accel_f + k * (raw - self.accel_f), self.accel_f)
-        starting = vmask & ~self.started[None, :]
-        e0 = np.where(starting, e, self.e0)
+        if started.all():
+            e0 = self.e0
+        else:
+            e0 = np.where(vmask & ~started[None, :], e, self.e0)
         accel = (f_gyro + u) / self.inertia if model else self.accel_f
         l1, l2, c = self.l1, self.l2, self.c
         e_ddot = x_d_ddot - accel if printed else accel - x_d_ddot
@@ -126,11 +149,12 @@ class BatchAISMC:
         th = self.theta
         th0, th1, th2, th3, th4 = th
         abs_s = np.abs(sigma)
+        g = self._g14  # (4, 3, N): gamma_1, gamma_2, gamma_3 a, gamma_4 a
         if printed:
             beta = x_d_ddot + l1 * x_d_dot - l2 * x_d + c * (x_d_ddot - l1 * x_d_dot - l2 * x_d)
             sg = np.sign(sigma)
             v = -sg * (th1 + th2 + a * (th3 + th4) - th0 * beta) - self.K * abs_s
-            rates_th = (-self.g0 * beta * abs_s, self.g1 * abs_s, self.g2 * abs_s, self.g3_a * abs_s, self.g4_a * abs_s)
+            r = np.concatenate(((-self.g0 * beta * abs_s)[None], g * abs_s))
         else:
             beta = x_d_dddot + a * x_d_ddot - self.beta_e_dot * e_dot - self.beta_e * e
             if self.switching == "sat":
@@ -140,42 +164,37 @@ class BatchAISMC:
             gain = self.K + th1 + th2 + a * (th3 + th4)
             v = th0 * beta - gain * sw
             adapt = (abs_s > self.dz) & ~self.freeze
-            zero = 0.0
-            rates_th = (
-                np.where(adapt, -self.g0 * beta * sigma, zero),
-                np.where(adapt, self.g1 * abs_s, zero),
-                np.where(adapt, self.g2 * abs_s, zero),
-                np.where(adapt, self.g3_a * abs_s, zero),
-                np.where(adapt, self.g4_a * abs_s, zero),
-            )
-            if self.any_leak:
-                ti = self.theta_init
-                leak = self.leak
-                leaky = leak != 0.0
-                rates_th = (
-                    rates_th[0],
-                    np.where(leaky, rates_th[1] - leak * (th1 - ti[1]), rates_th[1]),
-                    np.where(leaky, rates_th[2] - leak * (th2 - ti[2]), rates_th[2]),
-                    np.where(leaky, rates_th[3] - leak * (th3 - ti[3]), rates_th[3]),
-                    np.where(leaky, rates_th[4] - leak * (th4 - ti[4]), rates_th[4]),
-                )
-        adapt_dt = vmask & (dt > 0.0)[None, :]
-        new = th + np.stack(rates_th) * dt
+            r = np.concatenate(((-self.g0 * beta * sigma)[None], g * abs_s))
+            if not adapt.all():
+                r = np.where(adapt[None], r, 0.0)
+            if self.any_leak:  # sigma-modification toward theta_init (a zero leak subtracts exactly 0)
+                r[1:] = r[1:] - self.leak * (th[1:] - self.theta_init[1:])
+        new = th + r * dt
         if self.bounded:
-            new = np.where(new < self.tmin, self.tmin, np.where(new > self.tmax, self.tmax, new))
-        self.last_dtheta = np.where(adapt_dt, new - th, self.last_dtheta)
-        self.theta = np.where(adapt_dt, new, th)
-        self.freeze = np.where(vmask, False, self.freeze)
+            new = np.minimum(np.maximum(new, self.tmin), self.tmax)  # np.clip is slow with array bounds
+        if every and positive.all():
+            self.last_dtheta = new - th
+            self.theta = new
+            self.freeze = np.zeros_like(self.freeze)
+            self.e_prev = e
+            self.rate_prev = rates
+            self.v = v
+            self.sigma = sigma
+            self.s = s
+        else:
+            adapt_dt = (valid & positive)[None, None, :]
+            self.last_dtheta = np.where(adapt_dt, new - th, self.last_dtheta)
+            self.theta = np.where(adapt_dt, new, th)
+            self.freeze = self.freeze & ~vmask
+            self.e_prev = np.where(vmask, e, self.e_prev)
+            self.rate_prev = np.where(vmask, rates, self.rate_prev)
+            self.v = np.where(vmask, v, self.v)
+            self.sigma = np.where(vmask, sigma, self.sigma)
+            self.s = np.where(vmask, s, self.s)
         self.u = u
         self.int_e = int_e
         self.e0 = e0
-        self.started = self.started | valid
-        self.e_prev = np.where(vmask, e, self.e_prev)
-        self.rate_prev = np.where(vmask, rates, self.rate_prev)
-        self.v = np.where(vmask, v, self.v)
-        self.sigma = np.where(vmask, sigma, self.sigma)
-        self.s = np.where(vmask, s, self.s)
-        self.valid = valid
+        self.started = started | valid
         return u
 
     def applied(self, applied: np.ndarray, saturated: np.ndarray, updated: np.ndarray) -> None:
