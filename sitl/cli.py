@@ -210,11 +210,13 @@ def build_parser() -> argparse.ArgumentParser:
     from mavlink_bridge.relay import add_parser as add_relay
     from .mavlink_server import add_parser as add_sim
     from .sweep import add_parser as add_sweep
+    from .montecarlo_cli import add_parser as add_montecarlo
 
     add_sim(sub)
     add_companion(sub)
     add_relay(sub)
     add_sweep(sub)
+    add_montecarlo(sub)
     return parser
 
 
