@@ -143,7 +143,10 @@ def _scalar(text: str) -> Any:
 def distribution_from_mapping(value: Any, where: str) -> Distribution:
     """``{uniform: [lo, hi]}`` (one key, the kind) as written in a study file."""
     if isinstance(value, str):
-        return parse_distribution(value)
+        try:
+            return parse_distribution(value)
+        except ValueError as exc:
+            raise ValueError(f"{where}: {exc}") from None
     if not isinstance(value, Mapping) or len(value) != 1:
         raise ValueError(f"{where}: expected {{KIND: [ARGS]}} with KIND one of {list(DIST_KINDS)}, got {value!r}")
     (kind, args), = value.items()
@@ -185,7 +188,7 @@ def study_from_mapping(data: Mapping[str, Any], source: str = "<study>") -> Stud
     unknown = sorted(set(data) - known)
     if unknown:
         raise ValueError(f"{source}: {unknown[0]}: unknown key; expected one of {sorted(known)}")
-    vary = {str(k): distribution_from_mapping(v, f"{source}: vary.{k}") for k, v in (data.get("vary") or {}).items()}
+    vary = {str(k): distribution_from_mapping(v, f"vary.{k}") for k, v in (data.get("vary") or {}).items()}
     ctrl = data.get("controllers") or ()
     if isinstance(ctrl, str):
         ctrl = (ctrl,)
