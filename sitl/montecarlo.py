@@ -40,9 +40,10 @@ from mavlink_bridge.counter_rng import (
 )
 
 from . import scenario as _scenario
-from .batch import LinkOptions, run_batch
+from .batch import run_batch
 from .batch.engine import STATUS_NAMES
 from .batch.metrics import METRIC_NAMES
+from .core import CommandPolicy
 from .errors import ScenarioError
 from .scenario import controller_spec, load_yaml, scenario_from_mapping
 
@@ -168,7 +169,7 @@ class StudySpec:
     seed: int = 0
     vary: Mapping[str, Distribution] = field(default_factory=dict)
     fixed: Mapping[str, Any] = field(default_factory=dict)
-    link_options: LinkOptions = LinkOptions()
+    policy: CommandPolicy = CommandPolicy()
 
     def __post_init__(self) -> None:
         if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
@@ -274,7 +275,7 @@ def run_chunk(study: StudySpec, start: int, stop: int) -> dict[str, dict[str, np
     out = {}
     for controller in study.controllers:
         specs = build_specs(study, index, controller)
-        out[controller] = _columns(run_batch(specs, link_options=study.link_options), index)
+        out[controller] = _columns(run_batch(specs, policy=study.policy), index)
     return out
 
 
@@ -477,7 +478,7 @@ def exemplar_series(result: StudyResult) -> dict[str, dict[str, dict[str, np.nda
     for controller, s in result.summary.items():
         which = s["exemplars"]
         index = np.array([which[k] for k in ("best", "median", "worst")])
-        batch = run_batch(build_specs(result.study, index, controller), link_options=result.study.link_options,
+        batch = run_batch(build_specs(result.study, index, controller), policy=result.study.policy,
                           series=True)
         out[controller] = {k: batch.series_of(j) for j, k in enumerate(("best", "median", "worst"))}
     return out

@@ -11,7 +11,7 @@ from pathlib import Path
 import numpy as np
 import pytest
 
-from sitl.cli import main
+from aismc_sitl.cli import main
 from sitl.montecarlo import (
     Distribution,
     StudySpec,

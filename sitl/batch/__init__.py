@@ -7,6 +7,6 @@ Random draws come from :mod:`mavlink_bridge.counter_rng` (a pure function of see
 """
 
 from .engine import STATUS_NAMES, BatchResult, run_batch
-from .link import LinkOptions, UnsupportedLink
+from .link import UnsupportedLink
 
-__all__ = ["run_batch", "BatchResult", "STATUS_NAMES", "LinkOptions", "UnsupportedLink"]
+__all__ = ["run_batch", "BatchResult", "STATUS_NAMES", "UnsupportedLink"]

@@ -6,8 +6,11 @@ runner's :class:`~sitl.runner.ExitStatus` names), the steps run, the metrics of
 :mod:`sitl.batch.metrics` and the verdict of its criteria; the time series only when ``series=True``.
 
 Each step ``k`` (``t_k = k T``): measure (:class:`~sitl.batch.sensor.BatchSensor`); without a link the
-controller runs on that sample, with one (any vehicle's link not ideal) the sample goes through
-:class:`~sitl.batch.link.BatchLink` and the controller runs on the newest sample delivered; the mixer
+controller runs on that sample (:func:`sitl.runner.run_inprocess`), with one (any vehicle's link not
+ideal) the sample goes through :class:`~sitl.batch.link.BatchLink` and the controller runs on the newest
+sample delivered, through the wire's rounding where the vehicle's link is not ideal
+(:func:`sitl.runner.run_linked`, whose logged columns it follows: the reference at the whole ms, the
+controller's values of the sample whose command is in effect); the mixer
 turns the torque into rotor speeds (anti-windup fed back); the link's up direction and stale policy give
 the speeds applied; one row is logged; the plant advances over ``T``; divergence is checked (the
 runner's rule). A vehicle whose controller returns a non-finite torque stops before its row is logged.
@@ -27,10 +30,11 @@ import numpy as np
 
 from controller.types import AXES
 
+from ..core import CommandPolicy
 from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, reference_signal
 from ..spec import ScenarioSpec
 from .controllers import make_batch_controller
-from .link import STATE_CODES, BatchLink, LinkOptions
+from .link import STATE_CODES, BatchLink
 from .metrics import MetricAccumulator, verdict
 from .mixer import BatchMixer
 from .plant import BatchPlant
@@ -112,13 +116,14 @@ def check_batch(specs: Sequence[ScenarioSpec]) -> None:
 def run_batch(
     specs: Sequence[ScenarioSpec],
     *,
-    link_options: LinkOptions = LinkOptions(),
+    policy: CommandPolicy = CommandPolicy(),
     series: bool = False,
     progress: Callable[[float], None] | None = None,
 ) -> BatchResult:
     """Run every scenario of ``specs`` as one batch; see the module docstring."""
     wall0 = time.perf_counter()
     check_batch(specs)
+    policy.check()
     n = len(specs)
     spec0 = specs[0]
     period = spec0.control_period_s
@@ -128,11 +133,18 @@ def run_batch(
     ctrl = make_batch_controller(specs)
     mixer = BatchMixer(specs)
     use_link = not all(s.link.is_ideal for s in specs)
-    link = BatchLink(specs, n_steps, period, link_options, plant_hover(specs), np.array(
+    link = BatchLink(specs, n_steps, period, policy, plant_hover(specs), np.array(
         [s.vehicle.rotor_min_rpm for s in specs])) if use_link else None
     signal = reference_signal(spec0)
     ref_table = np.array([[tuple(ax) for ax in signal.eval(k * period)] for k in range(n_steps)])  # (n, 3, 4)
     ref_table = np.ascontiguousarray(ref_table.transpose(0, 2, 1))  # (n, 4, 3)
+    if link is not None and link.any_wire:  # the reference at the whole ms the ATTITUDE carries
+        ref_wire = np.array([[tuple(ax) for ax in signal.eval(round(k * period * 1000.0) / 1000.0)]
+                             for k in range(n_steps)])
+        ref_wire = np.ascontiguousarray(ref_wire.transpose(0, 2, 1))
+        wire = link.wire
+    else:
+        ref_wire = None
     limit = np.array([s.divergence_limit_rad for s in specs])
     acc = MetricAccumulator(n, period)
     alive = np.ones(n, dtype=bool)
@@ -164,7 +176,9 @@ def run_batch(
                 m = link.sample(j, has)
                 jj = np.where(has, j, 0)
                 ref = ref_table[jj].transpose(1, 2, 0)
-                t_sample = jj * period
+                if ref_wire is not None:
+                    ref = np.where(wire, ref_wire[jj].transpose(1, 2, 0), ref)
+                t_sample = link.sample_time(jj)
             torque = ctrl.update(t_sample, active, m, ref)
             bad = active & ~np.all(np.isfinite(torque), axis=0)
             if bad.any():
@@ -177,14 +191,20 @@ def run_batch(
             ctrl.applied(applied, sat, active)
             held_torque = np.where(active[None, :], torque, held_torque)
             held_sat = np.where(active[None, :], sat, held_sat)
+            ref_k = ref_table[k, 0][:, None]
             if link is None:
                 cmd = rpm
+                logged_torque, logged_sat = held_torque, held_sat
             else:
-                link.answer(k, rpm, j, active)
+                link.answer(k, rpm, j, active, torque, sat)
                 cmd = link.command(k)
-            acc.add(k, alive, x, ref_table[k, 0][:, None], held_torque, held_sat)
+                # logged: the controller's values of the sample whose command is in effect
+                logged_torque, logged_sat = link.cmd_torque, link.cmd_sat
+                if ref_wire is not None:
+                    ref_k = np.where(wire, ref_wire[k, 0][:, None], ref_k)
+            acc.add(k, alive, x, ref_k, logged_torque, logged_sat)
             if cols is not None:
-                _record(cols, k, t, x, rpm_now, ref_table[k, 0], held_torque, held_sat, alive)
+                _record(cols, k, t, x, rpm_now, ref_k, logged_torque, logged_sat, alive)
             plant.advance(period, cmd)
             xn = plant.x
             ok = (np.abs(xn[0]) < limit) & (np.abs(xn[1]) < limit) & np.all(np.isfinite(xn[2:]), axis=0)
@@ -221,6 +241,7 @@ def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:
 
 def _record(cols: dict[str, np.ndarray], k: int, t: float, x: np.ndarray, rpm: np.ndarray, ref: np.ndarray,
             torque: np.ndarray, sat: np.ndarray, alive: np.ndarray) -> None:
-    values = [np.full(x.shape[1], t), *x, *rpm, *(np.full(x.shape[1], r) for r in ref), *torque, *sat]
+    n = x.shape[1]
+    values = [np.full(n, t), *x, *rpm, *np.broadcast_to(ref, (3, n)), *torque, *sat]
     for c, v in zip(SERIES_COLUMNS, values):
         cols[c][k] = np.where(alive, v, np.nan)

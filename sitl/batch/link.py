@@ -1,8 +1,9 @@
 """The lockstep loop's link in simulated time, for N vehicles: down (ATTITUDE), up (rotor command), stale policy.
 
-Contract: ``BatchLink(specs, n_steps, period_s, options)`` follows, per vehicle, what the flight-model
-process does in lockstep with an emulated link (``_Server._loop`` of the flight model) when the companion
-answers every sample it is given:
+Contract: ``BatchLink(specs, n_steps, period_s, policy)`` follows, per vehicle, what the lockstep flight
+model with an emulated link does, as :func:`sitl.runner.run_linked` runs it in one process (the
+companion answering every sample it is given), with the command policy ``policy``
+(:class:`sitl.core.CommandPolicy`):
 
 * **Down.** At step ``k`` (time ``t_k = k T``) the flight model offers, in this order: the STATUSTEXT
   (step 0 only), ATTITUDE, ATTITUDE_QUATERNION, and at every whole second of sim time HEARTBEAT and
@@ -17,7 +18,10 @@ answers every sample it is given:
   validated: one answering a sample more than ``max_command_age_s`` old is refused (``too_old``). Of the
   commands delivered at one step the last (latest delivery time, then latest offered) is the one in effect.
 * **Stale policy** (``hold`` / ``hover`` / ``cut``) after ``stale_timeout_s`` without a new command, and
-  hover speed before the first one (:data:`STATE_CODES` as the flight model's ``stale_state`` column).
+  hover speed before the first one (:data:`STATE_CODES`: :class:`sitl.core.StaleState`).
+* **Wire rounding** where the vehicle's link is not ideal: the companion sees the float32 fields and the
+  whole-ms sample time, the vehicle the float32 controls (as ``run_linked``); an ideal link is
+  :func:`sitl.runner.run_inprocess` (no rounding).
 
 Each message's draws are :func:`mavlink_bridge.counter_rng.uniform_array` of the direction's seed
 (``derived_seeds(seed)[3]`` down, ``[2]`` up, as the flight model seeds them), its stream, and counter
@@ -40,11 +44,13 @@ import numpy as np
 from mavlink_bridge.counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, uniform_array
 from mavlink_bridge.link import DirectionSpec, _truncnorm_from_uniform
 
+from ..core import AGE_SLACK_S, CommandPolicy, StaleState
+
 from ..spec import ScenarioSpec
 from .plant import seeds_of
 
 __all__ = [
-    "LinkOptions",
+    "wire_controls",
     "BatchLink",
     "UnsupportedLink",
     "LINK_WIDTH",
@@ -54,8 +60,7 @@ __all__ = [
 ]
 
 LINK_WIDTH = 8  # counters per message: slot 0 loss, 1 jitter (2..7 reserved: reorder, duplicate, copy jitter)
-STATE_CODES = {"fresh": 0, "hold": 1, "hover": 2, "cut": 3, "waiting": 4}
-STALE_POLICIES = ("hold", "hover", "cut")
+STATE_CODES = {state.name.lower(): int(state) for state in StaleState}
 _US = 1_000_000
 _MAX_RING_BYTES = 512 * 2**20
 _U_MAX = 1.0 - 2.0**-53  # the largest uniform the generator returns
@@ -67,24 +72,11 @@ class UnsupportedLink(ValueError):
     """A link setting the batched engine does not model; the message names the field."""
 
 
-@dataclass(frozen=True)
-class LinkOptions:
-    """How the vehicle treats commands (the flight model's options of the same names; same defaults)."""
-
-    stale_policy: str = "hover"
-    stale_timeout_s: float = 0.1
-    max_command_age_s: float = 0.5
-    hover_decay_s: float = 0.5
-
-    def __post_init__(self) -> None:
-        if self.stale_policy not in STALE_POLICIES:
-            raise ValueError(f"stale_policy: expected one of {list(STALE_POLICIES)}, got {self.stale_policy!r}")
-        for name in ("stale_timeout_s", "hover_decay_s"):
-            v = getattr(self, name)
-            if not (math.isfinite(v) and v >= 0.0):
-                raise ValueError(f"{name}: expected a finite time >= 0 s, got {v!r}")
-        if not self.max_command_age_s > 0.0:
-            raise ValueError(f"max_command_age_s: expected a time > 0 s (inf: no limit), got {self.max_command_age_s!r}")
+def wire_controls(rpm: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+    """What the vehicle applies for ``rpm`` ``(4, N)`` sent as float32 controls (:func:`mavlink_bridge.wire.wire_rotor_rpm`)."""
+    span = hi - lo
+    controls = ((rpm - lo) / span).astype(np.float32).astype(np.float64)
+    return lo + controls * span
 
 
 def down_schedule(k: int, steps_per_s: int) -> tuple[int, int, int]:
@@ -217,12 +209,19 @@ class _Direction:
 class BatchLink:
     """Down link, companion sample rule, up link and stale policy of N vehicles; see the module docstring."""
 
-    def __init__(self, specs: Sequence[ScenarioSpec], n_steps: int, period_s: float, options: LinkOptions,
+    def __init__(self, specs: Sequence[ScenarioSpec], n_steps: int, period_s: float, options: CommandPolicy,
                  hover_rpm: np.ndarray, rotor_min_rpm: np.ndarray):
+        options.check()
         for s in specs:
             check_direction("down", s.link.down)
             check_direction("up", s.link.up)
         n = len(specs)
+        # Vehicles whose link is not ideal go through the wire's rounding (float32 fields, whole-ms sample
+        # times, float32 controls), as the in-process loop with a link does; an ideal link is the plain loop.
+        self.wire = np.array([not s.link.is_ideal for s in specs])
+        self.any_wire = bool(self.wire.any())
+        self.rpm_lo = np.array([s.vehicle.rotor_min_rpm for s in specs])
+        self.rpm_hi = np.array([s.vehicle.rotor_max_rpm for s in specs])
         self.n = n
         self.n_steps = n_steps
         self.period = period_s
@@ -236,7 +235,7 @@ class BatchLink:
         # Step times in whole microseconds (as the link quantises them), with a sentinel past the end.
         self.t_us = np.rint(np.arange(n_steps + 1) * period_s * 1e6).astype(np.int64)
         self.t_us[-1] = np.iinfo(np.int64).max
-        self.stale_limit = int(math.floor(options.stale_timeout_s / period_s + 1e-9))
+        self.stale_limit = int(math.floor(options.stale_timeout_s * (1.0 / period_s) + 1e-9))
         # Ring buffers indexed by step modulo their length: long enough for the longest delay that can matter.
         down_steps = int(math.ceil(self.down.max_delay_us / (period_s * _US))) + 2
         age_steps = int(math.floor(options.max_command_age_s / period_s + 1e-9)) + 2 if math.isfinite(
@@ -257,6 +256,10 @@ class BatchLink:
         self.up_deliver = np.full((self.r_up, n), -1, dtype=np.int64)
         self.up_rpm = np.zeros((self.r_up, 4, n))
         self.up_sample = np.full((self.r_up, n), -1, dtype=np.int64)
+        self.up_torque = np.zeros((self.r_up, 3, n))
+        self.up_sat = np.zeros((self.r_up, 3, n), dtype=bool)
+        self.cmd_torque = np.zeros((3, n))  # the controller's torque and saturation flags of the sample whose
+        self.cmd_sat = np.zeros((3, n), dtype=bool)  # command is in effect (0 before the first), as logged
         self.cmd_rpm = np.zeros((4, n))
         self.cmd_sample = np.full(n, -1, dtype=np.int64)
         self.arrival_k = np.full(n, -1, dtype=np.int64)
@@ -288,6 +291,8 @@ class BatchLink:
                 d.offer(first + i, t_us)
         assert deliver is not None
         self.down_lost += deliver < 0
+        if self.any_wire:
+            meas = np.where(self.wire, meas.astype(np.float32).astype(np.float64), meas)
         self.meas_ring[k % self.r_down] = meas
         kk = self._delivery_step(deliver)
         ok = kk < self.n_steps
@@ -306,10 +311,21 @@ class BatchLink:
         jj = np.where(has, j, 0) % self.r_down
         return self.meas_ring[jj, :, self._rows].T
 
-    def answer(self, k: int, rpm: np.ndarray, j: np.ndarray, has: np.ndarray) -> None:
-        """The companion's answers ``rpm`` ``(4, N)`` to samples ``j`` (where ``has``) offered up at step ``k``."""
+    def sample_time(self, j: np.ndarray) -> np.ndarray:
+        """Sample times (s) as the companion sees them: whole ms on the wire, ``j T`` on an ideal link."""
+        t = j * self.period
+        if self.any_wire:
+            t = np.where(self.wire, np.rint(t * 1000.0) / 1000.0, t)
+        return t
+
+    def answer(self, k: int, rpm: np.ndarray, j: np.ndarray, has: np.ndarray, torque: np.ndarray,
+               sat: np.ndarray) -> None:
+        """The companion's answers ``rpm`` ``(4, N)`` to samples ``j`` (where ``has``) offered up at step ``k``,
+        with the controller's ``torque`` and ``sat`` flags (logged while the command is in effect)."""
         if not has.any():
             return
+        if self.any_wire:
+            rpm = np.where(self.wire, wire_controls(rpm, self.rpm_lo, self.rpm_hi), rpm)
         u = self.up
         deliver = u.offer(self.up_ordinal, int(self.t_us[k]), has)
         self.up_ordinal = self.up_ordinal + has.astype(np.uint64)
@@ -317,7 +333,7 @@ class BatchLink:
         kk = self._delivery_step(deliver)
         T = self.period
         age = kk * T - j * T
-        old = (kk < self.n_steps) & (j != kk) & (age > self.o.max_command_age_s + 1e-9)
+        old = (kk < self.n_steps) & (j != kk) & (age > self.o.max_command_age_s + AGE_SLACK_S)
         self.too_old += has & old
         ok = has & (kk < self.n_steps) & ~old
         if not ok.any():
@@ -329,6 +345,8 @@ class BatchLink:
         self.up_deliver[slots, rows] = deliver[rows]
         self.up_rpm[slots, :, rows] = rpm[:, rows].T
         self.up_sample[slots, rows] = j[rows]
+        self.up_torque[slots, :, rows] = torque[:, rows].T
+        self.up_sat[slots, :, rows] = sat[:, rows].T
 
     def command(self, k: int) -> np.ndarray:
         """The rotor speeds ``(4, N)`` applied over step ``k``: the newest command, or the stale policy's."""
@@ -337,6 +355,8 @@ class BatchLink:
         if new.any():
             self.cmd_rpm = np.where(new, self.up_rpm[slot], self.cmd_rpm)
             self.cmd_sample = np.where(new, self.up_sample[slot], self.cmd_sample)
+            self.cmd_torque = np.where(new, self.up_torque[slot], self.cmd_torque)
+            self.cmd_sat = np.where(new, self.up_sat[slot], self.cmd_sat)
             self.arrival_k = np.where(new, k, self.arrival_k)
             self.up_deliver[slot] = -1
         t = k * self.period

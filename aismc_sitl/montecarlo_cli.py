@@ -28,10 +28,10 @@ from typing import Any, Mapping
 import numpy as np
 import yaml
 
-from .batch import LinkOptions, UnsupportedLink
-from .batch.link import STALE_POLICIES
-from .errors import ScenarioError
-from .montecarlo import (
+from sitl.batch import UnsupportedLink
+from sitl.core import STALE_POLICIES, CommandPolicy
+from sitl.errors import ScenarioError
+from sitl.montecarlo import (
     TRACKING_METRIC,
     StudyResult,
     StudySpec,
@@ -79,14 +79,14 @@ def write_study(result: StudyResult, out_dir: Path, plots: bool = True, exemplar
     summary = {
         "scenario": os.fspath(s.scenario), "n": s.n, "seed": s.seed, "controllers": list(s.controllers),
         "vary": {k: str(v) for k, v in s.vary.items()}, "set": dict(s.fixed),
-        "link_options": s.link_options.__dict__, "wall_time_s": result.wall_s,
+        "policy": s.policy.__dict__, "wall_time_s": result.wall_s,
         "engine": "batched (sitl.batch)", "results": result.summary,
     }
     path = out_dir / "summary.json"
     path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     written.append(path)
     if exemplars:
-        from .runner import write_timeseries
+        from sitl.runner import write_timeseries
 
         for controller, which in exemplar_series(result).items():
             folder = out_dir / "exemplars" / controller.replace(":", "-")
@@ -176,7 +176,7 @@ def _study_from_args(args: argparse.Namespace) -> StudySpec:
     """The study file (if any) with the command line on top of it."""
     from dataclasses import replace
 
-    from .scenario import parse_override
+    from sitl.scenario import parse_override
 
     data: dict[str, Any] = {}
     source = "<command line>"
@@ -212,7 +212,7 @@ def _study_from_args(args: argparse.Namespace) -> StudySpec:
     data["set"] = fixed
     try:
         study = study_from_mapping(data, source)
-        return replace(study, link_options=LinkOptions(stale_policy=args.stale_policy,
+        return replace(study, policy=CommandPolicy(stale_policy=args.stale_policy,
                                                        max_command_age_s=args.max_command_age))
     except ValueError as exc:
         raise ScenarioError(source, "study", str(exc)) from None
@@ -256,9 +256,9 @@ def add_parser(subparsers: Any) -> None:
                    help="draw a scenario field: uniform:LO:HI, normal:MEAN:STD, loguniform:LO:HI, choice:A,B, "
                         "list:A,B (sample i takes the i-th, cyclically); repeatable")
     p.add_argument("--set", action="append", metavar="PATH=VALUE", help="fix a scenario field (YAML value); repeatable")
-    p.add_argument("--stale-policy", choices=STALE_POLICIES, default=LinkOptions.stale_policy,
+    p.add_argument("--stale-policy", choices=STALE_POLICIES, default=CommandPolicy.stale_policy,
                    help="the vehicle's policy for stale commands")
-    p.add_argument("--max-command-age", type=float, default=LinkOptions.max_command_age_s, metavar="S",
+    p.add_argument("--max-command-age", type=float, default=CommandPolicy.max_command_age_s, metavar="S",
                    help="refuse commands answering a sample older than this (sim s)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
     p.add_argument("--chunk-size", type=int, default=2000, help="samples per batch")
