@@ -242,15 +242,16 @@ def _controller_overrides(name_preset: str) -> dict[str, Any]:
     return {"controller.name": name, "controller.preset": preset or "paper"}
 
 
-def build_specs(study: StudySpec, index: np.ndarray, controller: str) -> list[Any]:
-    """The scenario of each sample in ``index`` flown by ``controller``; ScenarioError names a bad drawn value."""
+def build_specs(study: StudySpec, index: np.ndarray, controller: str | None) -> list[Any]:
+    """The scenario of each sample in ``index`` flown by ``controller`` (None: the scenario's own, unless a
+    varied or fixed field is a controller's, which needs one); ScenarioError names a bad drawn value."""
     values = sample_values(study, index)
     seeds = sample_seeds(study.seed, index)
     path = Path(study.scenario)
-    per_controller = any(k.startswith("controller.") for k in (*study.vary, *study.fixed))
+    per_controller = controller is not None and _controller_fields(study)
     with _yaml_cache():
         data = load_yaml(path, os.fspath(path))
-        ctrl = None if per_controller else controller_spec(*_name_preset(controller))
+        ctrl = controller_spec(*_name_preset(controller)) if controller is not None and not per_controller else None
         specs = []
         for row, i in enumerate(index.tolist()):
             overrides = dict(study.fixed)
@@ -264,6 +265,10 @@ def build_specs(study: StudySpec, index: np.ndarray, controller: str) -> list[An
     return specs
 
 
+def _controller_fields(study: StudySpec) -> bool:
+    return any(k.startswith("controller.") for k in (*study.vary, *study.fixed))
+
+
 def _name_preset(controller: str) -> tuple[str, str]:
     name, _, preset = controller.partition(":")
     return name, preset or "paper"
@@ -273,8 +278,13 @@ def run_chunk(study: StudySpec, start: int, stop: int) -> dict[str, dict[str, np
     """Every controller on samples ``start..stop-1``: per controller the per-sample columns (see :func:`_columns`)."""
     index = np.arange(start, stop)
     out = {}
+    shared = None if _controller_fields(study) else build_specs(study, index, None)  # one build for all controllers
     for controller in study.controllers:
-        specs = build_specs(study, index, controller)
+        if shared is None:
+            specs = build_specs(study, index, controller)
+        else:
+            ctrl = controller_spec(*_name_preset(controller))
+            specs = [replace(s, controller=ctrl) for s in shared]
         out[controller] = _columns(run_batch(specs, policy=study.policy), index)
     return out
 

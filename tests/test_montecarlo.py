@@ -143,3 +143,20 @@ def test_the_command_line_refuses_a_link_the_batch_cannot_model(tmp_path: Path, 
 def test_the_command_line_names_a_bad_vary_option(tmp_path: Path, capsys) -> None:
     assert main(["montecarlo", str(S2), "--vary", "uncertainty.inertia_scale=uniform:2", "--quiet"]) == 2
     assert "uncertainty.inertia_scale" in capsys.readouterr().err
+
+
+def test_replayed_rows_with_a_link_reproduce_their_metrics(tmp_path: Path, capsys) -> None:
+    """A latency study (a link without random draws): the replay runs the in-process loop with the link."""
+    out = tmp_path / "mc"
+    assert main(["montecarlo", str(LAT), "--controller", "aismc:robust", "-n", "3", "--seed", "8",
+                 "--vary", "link.both.latency_s=uniform:0.0:0.06", "--set", "duration_s=4",
+                 "--out", str(out), "--no-plots", "--quiet"]) == 0
+    rows = list(csv.DictReader((out / "samples.csv").open()))
+    capsys.readouterr()
+    for row in rows:
+        argv = shlex.split(row["replay"])[1:] + ["--out", str(tmp_path / "replay"), "--json", "--quiet"]
+        assert main(argv) == 0
+        scalar = json.loads(capsys.readouterr().out)
+        for axis in ("roll", "pitch", "yaw"):
+            assert float(row[f"rms_error_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_error"], rel=1e-9)
+            assert float(row[f"rms_u_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_u"], rel=1e-9)

@@ -62,6 +62,7 @@ class BatchAISMC:
         self._g14 = np.stack((np.broadcast_to(self.g1, self.a.shape), np.broadcast_to(self.g2, self.a.shape),
                               self.g3_a, self.g4_a))
         self._dt_cache: tuple[float, np.ndarray, np.ndarray] | None = None
+        self.period_hint: float | None = None  # the usual sample step, s (set from the first update)
         self.theta_init = stack_vec(gains, "theta_init")[:, None, :]  # (5, 1, N)
         self.eps = stack_vec(gains, "boundary_layer")
         self.dz = stack_vec(gains, "adaptation_dead_zone")
@@ -90,19 +91,39 @@ class BatchAISMC:
         self.freeze = np.zeros((3, n), dtype=bool)
 
     def _decay(self, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``exp(-a dt)`` and ``(1 - exp(-a dt)) / a`` per axis and vehicle; exp only where dt is new."""
-        d0 = dt[0]
-        if self._dt_cache is not None and self._dt_cache[0] == d0 and np.all(dt == d0):
-            return self._dt_cache[1], self._dt_cache[2]
-        alpha = np.exp(-self.a * dt)
-        v_gain = (1.0 - alpha) / self.a
-        if np.all(dt == d0):
-            self._dt_cache = (d0, alpha, v_gain)
+        """``exp(-a dt)`` and ``(1 - exp(-a dt)) / a`` per axis and vehicle.
+
+        The common step ``d0`` (the period) is computed once and kept; exp runs only where dt differs."""
+        d0 = self.period_hint
+        if d0 is None:
+            alpha = np.exp(-self.a * dt)
+            return alpha, (1.0 - alpha) / self.a
+        if self._dt_cache is None or self._dt_cache[0] != d0:
+            alpha0 = np.exp(-self.a * d0)
+            self._dt_cache = (d0, alpha0, (1.0 - alpha0) / self.a)
+        _, alpha0, gain0 = self._dt_cache
+        other = np.flatnonzero(dt != d0)
+        if other.size == 0:
+            return alpha0, gain0
+        alpha, v_gain = alpha0.copy(), gain0.copy()
+        a = self.a[:, other]
+        al = np.exp(-a * dt[other])
+        alpha[:, other] = al
+        v_gain[:, other] = (1.0 - al) / a
         return alpha, v_gain
 
     def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
         valid, _first, dt = self.clock.step(t, active)
-        every = bool(valid.all())
+        # Every vehicle is computed as if it updated; those that did not get their states back at the end
+        # (cheaper than masking each state when most vehicles update, as they do).
+        if self.period_hint is None:
+            stepped = np.flatnonzero(valid & (dt > 0.0))
+            if stepped.size:
+                self.period_hint = float(dt[stepped[0]])
+        idle = np.flatnonzero(~valid)
+        if idle.size:
+            dt = dt.copy()
+            dt[idle] = self.period_hint or 0.0  # any step will do: their results are discarded
         roll, pitch, yaw, p, q, r = meas
         rates = euler_rates_array(roll, pitch, p, q, r)
         jx, jy, jz = self.inertia
@@ -118,28 +139,27 @@ class BatchAISMC:
             e_dot = rates - x_d_dot
         e[2] = _wrap_row(e[2])
         a = self.a
-        vmask = valid[None, :]
         started = self.started
+        all_started = bool(started.all())
         positive = dt > 0.0
         alpha, v_gain = self._decay(dt)
-        if every and started.all() and positive.all():
-            u = alpha * self.u + v_gain * self.v
-            int_e = self.int_e + 0.5 * (e + self.e_prev) * dt
-            integ = True
-        else:
-            integ = vmask & (started & positive)[None, :]
-            u = np.where(integ, alpha * self.u + v_gain * self.v, self.u)
-            int_e = np.where(integ, self.int_e + 0.5 * (e + self.e_prev) * dt, self.int_e)
+        old = (self.u, self.int_e, self.accel_f, self.e0, self.theta, self.last_dtheta, self.freeze, self.e_prev,
+               self.rate_prev, self.v, self.sigma, self.s)
+        u = alpha * self.u + v_gain * self.v
+        int_e = self.int_e + 0.5 * (e + self.e_prev) * dt
+        integ = None
+        if not (all_started and positive.all()):
+            integ = (started & positive)[None, :]
+            u = np.where(integ, u, self.u)
+            int_e = np.where(integ, int_e, self.int_e)
         model = self.accel_estimate == "model"
         if not model:
             with np.errstate(divide="ignore", invalid="ignore"):
                 raw = (rates - self.rate_prev) / dt
             k = 1.0 - np.exp(-self.accel_wc * dt)
-            self.accel_f = np.where(integ, self.accel_f + k * (raw - self.accel_f), self.accel_f)
-        if started.all():
-            e0 = self.e0
-        else:
-            e0 = np.where(vmask & ~started[None, :], e, self.e0)
+            accel_f = self.accel_f + k * (raw - self.accel_f)
+            self.accel_f = accel_f if integ is None else np.where(integ, accel_f, self.accel_f)
+        e0 = self.e0 if all_started else np.where(~started[None, :], e, self.e0)
         accel = (f_gyro + u) / self.inertia if model else self.accel_f
         l1, l2, c = self.l1, self.l2, self.c
         e_ddot = x_d_ddot - accel if printed else accel - x_d_ddot
@@ -172,28 +192,24 @@ class BatchAISMC:
         new = th + r * dt
         if self.bounded:
             new = np.minimum(np.maximum(new, self.tmin), self.tmax)  # np.clip is slow with array bounds
-        if every and positive.all():
+        if positive.all():
             self.last_dtheta = new - th
             self.theta = new
-            self.freeze = np.zeros_like(self.freeze)
-            self.e_prev = e
-            self.rate_prev = rates
-            self.v = v
-            self.sigma = sigma
-            self.s = s
         else:
-            adapt_dt = (valid & positive)[None, None, :]
+            adapt_dt = positive[None, None, :]
             self.last_dtheta = np.where(adapt_dt, new - th, self.last_dtheta)
             self.theta = np.where(adapt_dt, new, th)
-            self.freeze = self.freeze & ~vmask
-            self.e_prev = np.where(vmask, e, self.e_prev)
-            self.rate_prev = np.where(vmask, rates, self.rate_prev)
-            self.v = np.where(vmask, v, self.v)
-            self.sigma = np.where(vmask, sigma, self.sigma)
-            self.s = np.where(vmask, s, self.s)
-        self.u = u
-        self.int_e = int_e
-        self.e0 = e0
+        self.freeze = np.zeros_like(self.freeze)
+        self.u, self.int_e, self.e0 = u, int_e, e0
+        self.e_prev, self.rate_prev, self.v, self.sigma, self.s = e, rates, v, sigma, s
+        if idle.size:
+            names = ("u", "int_e", "accel_f", "e0", "theta", "last_dtheta", "freeze", "e_prev", "rate_prev",
+                     "v", "sigma", "s")
+            for name, before in zip(names, old):
+                now = getattr(self, name)
+                if now is before:
+                    continue
+                now[..., idle] = before[..., idle]
         self.started = started | valid
         return u
 

@@ -1,0 +1,136 @@
+"""Speed of the batched engine (sitl.batch), side by side with its limit and with the scalar loop, in one run.
+
+What is measured, in vehicle-steps per second (one control step of one vehicle = 10 ms of its flight):
+
+* ``closed loop``: :func:`sitl.batch.run_batch` of N copies (seeds 0..N-1) of scenario 1's vehicle and
+  reference with AISMC ``robust``, the RK4 plant, and a link of 20 ms latency and 10 % Bernoulli loss
+  each way (``scenarios/link/latency-20ms.yaml`` plus the loss); ``loop`` is the step loop alone,
+  ``total`` also the set-up (specs, plant, controller, link arrays) and the metrics.
+* ``bare RK4``: :meth:`sitl.batch.plant.BatchPlant.advance` alone on the same N vehicles at hover, the
+  limit of the closed loop (the plant is a part of it).
+* ``scalar loop``: :func:`sitl.runner.run_linked` (the in-process loop with the link) on one vehicle.
+* workers: the N vehicles cut into one chunk per worker process (``fork``), end to end.
+
+The machine may be loaded by other processes: compare the lines of one run (ratios), not runs.
+This is a benchmark, not a test: nothing under ``tests/`` imports it.
+
+    .venv/bin/python benchmarks/bench_batch.py [--n 1 10 100 1000 10000 100000] [--workers 1 2] [--json FILE]
+"""
+
+from __future__ import annotations
+
+import argparse
+import concurrent.futures as cf
+import dataclasses
+import json
+import multiprocessing
+import os
+import platform
+import time
+from pathlib import Path
+
+import numpy as np
+
+from sitl.batch import run_batch
+from sitl.batch.plant import BatchPlant
+from sitl.core import CommandPolicy
+from sitl.runner import resolve_spec, run_linked
+
+REPO = Path(__file__).resolve().parents[1]
+SCENARIO = REPO / "scenarios" / "link" / "latency-20ms.yaml"
+LOSS = {"link.both.loss.kind": "bernoulli", "link.both.loss.rate": 0.1}
+TARGET = 1_000_000  # closed-loop vehicle-steps per second on the whole machine
+
+
+def base_spec(duration_s: float):
+    spec = resolve_spec(SCENARIO, "aismc:robust", None, LOSS)
+    return dataclasses.replace(spec, duration_s=duration_s)
+
+
+def _duration(n: int) -> float:
+    """Simulated seconds per case: about 2e6 vehicle-steps, between 1 s and 30 s."""
+    return float(min(30.0, max(1.0, round(2e6 / max(n, 1) / 100.0))))
+
+
+def closed_loop(n: int, duration_s: float, first_seed: int = 0) -> dict[str, float]:
+    t0 = time.perf_counter()
+    spec = base_spec(duration_s)
+    specs = [dataclasses.replace(spec, seed=first_seed + i) for i in range(n)]
+    result = run_batch(specs)
+    total = time.perf_counter() - t0
+    return {"vehicle_steps": float(result.vehicle_steps), "loop_s": result.loop_s, "total_s": total,
+            "diverged": float(np.sum(result.diverged))}
+
+
+def _chunk(args: tuple[int, float, int]) -> dict[str, float]:
+    return closed_loop(*args)
+
+
+def bare_rk4(n: int, duration_s: float) -> float:
+    spec = base_spec(duration_s)
+    plant = BatchPlant([dataclasses.replace(spec, seed=i) for i in range(n)])
+    cmd = np.tile(plant.hover, (4, 1))
+    steps = int(round(duration_s * spec.control_rate_hz))
+    t0 = time.perf_counter()
+    for _ in range(steps):
+        plant.advance(spec.control_period_s, cmd)
+    return n * steps / (time.perf_counter() - t0)
+
+
+def scalar(duration_s: float) -> float:
+    spec = base_spec(duration_s)
+    t0 = time.perf_counter()
+    r = run_linked(spec, CommandPolicy())
+    return len(r.data["t"]) / (time.perf_counter() - t0)
+
+
+def with_workers(n: int, duration_s: float, workers: int) -> float:
+    """End-to-end vehicle-steps/s with the N vehicles in ``workers`` chunks, one per process."""
+    sizes = [n // workers + (1 if i < n % workers else 0) for i in range(workers)]
+    starts = np.cumsum([0] + sizes[:-1]).tolist()
+    ctx = multiprocessing.get_context("fork")
+    t0 = time.perf_counter()
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+        parts = list(pool.map(_chunk, [(s, duration_s, a) for s, a in zip(sizes, starts) if s]))
+    wall = time.perf_counter() - t0
+    return sum(p["vehicle_steps"] for p in parts) / wall
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--n", type=int, nargs="+", default=[1, 10, 100, 1000, 10000, 100000])
+    ap.add_argument("--workers", type=int, nargs="+", default=[1, 2])
+    ap.add_argument("--json", metavar="FILE")
+    args = ap.parse_args(argv)
+    load = os.getloadavg()[0] if hasattr(os, "getloadavg") else float("nan")
+    print(f"# bench_batch: {platform.python_version()}, numpy {np.__version__}, {os.cpu_count()} CPUs, "
+          f"load average {load:.1f} at start")
+    rows = []
+    scalar_rate = scalar(5.0)
+    print(f"scalar in-process loop with the link (run_linked), one vehicle: {scalar_rate:,.0f} vehicle-steps/s")
+    header = f"{'N':>7} {'sim s':>6} {'closed loop (loop)':>19} {'closed loop (total)':>20} {'bare RK4':>12} " \
+             f"{'loop/RK4':>9} {'loop/scalar':>12}" + "".join(f" {f'{w} workers':>12}" for w in args.workers)
+    print(header)
+    for n in args.n:
+        d = _duration(n)
+        c = closed_loop(n, d)
+        loop_rate = c["vehicle_steps"] / c["loop_s"]
+        total_rate = c["vehicle_steps"] / c["total_s"]
+        rk4 = bare_rk4(n, d)
+        per_workers = {w: with_workers(n, d, w) for w in args.workers}
+        row = {"n": n, "sim_s": d, "loop_rate": loop_rate, "total_rate": total_rate, "rk4_rate": rk4,
+               "scalar_rate": scalar_rate, "workers": per_workers, "diverged": c["diverged"]}
+        rows.append(row)
+        print(f"{n:>7} {d:>6.0f} {loop_rate:>19,.0f} {total_rate:>20,.0f} {rk4:>12,.0f} {loop_rate / rk4:>9.2f} "
+              f"{loop_rate / scalar_rate:>12.1f}" + "".join(f" {per_workers[w]:>12,.0f}" for w in args.workers),
+              flush=True)
+    best = max(max(r["workers"].values()) for r in rows)
+    print(f"best end-to-end closed loop: {best:,.0f} vehicle-steps/s (target {TARGET:,})"
+          f"; load average {os.getloadavg()[0]:.1f} at the end")
+    if args.json:
+        Path(args.json).write_text(json.dumps({"rows": rows, "load_start": load}, indent=2) + "\n")
+    return 0
+
+
+if __name__ == "__main__":
+    raise SystemExit(main())
