@@ -137,14 +137,15 @@ def run_batch(
         [s.vehicle.rotor_min_rpm for s in specs])) if use_link else None
     signal = reference_signal(spec0)
     ref_table = np.array([[tuple(ax) for ax in signal.eval(k * period)] for k in range(n_steps)])  # (n, 3, 4)
-    ref_table = np.ascontiguousarray(ref_table.transpose(0, 2, 1))  # (n, 4, 3)
+    ref_table = np.ascontiguousarray(ref_table.transpose(2, 1, 0))  # (4, 3, n): angle..jerk, axis, step
+    ref_wire = None
     if link is not None and link.any_wire:  # the reference at the whole ms the ATTITUDE carries
         ref_wire = np.array([[tuple(ax) for ax in signal.eval(round(k * period * 1000.0) / 1000.0)]
                              for k in range(n_steps)])
-        ref_wire = np.ascontiguousarray(ref_wire.transpose(0, 2, 1))
+        ref_wire = np.ascontiguousarray(ref_wire.transpose(2, 1, 0))
         wire = link.wire
-    else:
-        ref_wire = None
+        if wire.all():  # every vehicle on the wire: one table
+            ref_table, ref_wire = ref_wire, None
     limit = np.array([s.divergence_limit_rad for s in specs])
     acc = MetricAccumulator(n, period)
     alive = np.ones(n, dtype=bool)
@@ -167,7 +168,7 @@ def run_batch(
             if link is None:
                 active = alive
                 t_sample = np.full(n, t)
-                ref = ref_table[k][:, :, None]
+                ref = ref_table[:, :, k:k + 1]
                 j = None
                 m = meas
             else:
@@ -175,9 +176,9 @@ def run_batch(
                 active = has & alive
                 m = link.sample(j, has)
                 jj = np.where(has, j, 0)
-                ref = ref_table[jj].transpose(1, 2, 0)
+                ref = np.take(ref_table, jj, axis=2)
                 if ref_wire is not None:
-                    ref = np.where(wire, ref_wire[jj].transpose(1, 2, 0), ref)
+                    ref = np.where(wire, np.take(ref_wire, jj, axis=2), ref)
                 t_sample = link.sample_time(jj)
             torque = ctrl.update(t_sample, active, m, ref)
             bad = active & ~np.all(np.isfinite(torque), axis=0)
@@ -186,14 +187,16 @@ def run_batch(
                 alive = alive & ~bad
                 acc.finish(bad)
                 active = active & ~bad
-            torque = np.where(active[None, :], torque, 0.0)
-            rpm, applied, sat = mixer.mix(torque)
+            rpm, applied, sat = mixer.mix(torque)  # idle vehicles' rows are not used
             ctrl.applied(applied, sat, active)
-            held_torque = np.where(active[None, :], torque, held_torque)
-            held_sat = np.where(active[None, :], sat, held_sat)
-            ref_k = ref_table[k, 0][:, None]
+            ref_k = ref_table[0, :, k:k + 1]
             if link is None:
                 cmd = rpm
+                if active.all():
+                    held_torque, held_sat = torque, sat
+                else:
+                    held_torque = np.where(active[None, :], torque, held_torque)
+                    held_sat = np.where(active[None, :], sat, held_sat)
                 logged_torque, logged_sat = held_torque, held_sat
             else:
                 link.answer(k, rpm, j, active, torque, sat)
@@ -201,7 +204,7 @@ def run_batch(
                 # logged: the controller's values of the sample whose command is in effect
                 logged_torque, logged_sat = link.cmd_torque, link.cmd_sat
                 if ref_wire is not None:
-                    ref_k = np.where(wire, ref_wire[k, 0][:, None], ref_k)
+                    ref_k = np.where(wire, ref_wire[0, :, k:k + 1], ref_k)
             acc.add(k, alive, x, ref_k, logged_torque, logged_sat)
             if cols is not None:
                 _record(cols, k, t, x, rpm_now, ref_k, logged_torque, logged_sat, alive)

@@ -235,6 +235,7 @@ class BatchLink:
         # Step times in whole microseconds (as the link quantises them), with a sentinel past the end.
         self.t_us = np.rint(np.arange(n_steps + 1) * period_s * 1e6).astype(np.int64)
         self.t_us[-1] = np.iinfo(np.int64).max
+        self._inv_period_us = 1.0 / (period_s * _US)
         self.stale_limit = int(math.floor(options.stale_timeout_s * (1.0 / period_s) + 1e-9))
         # Ring buffers indexed by step modulo their length: long enough for the longest delay that can matter.
         down_steps = int(math.ceil(self.down.max_delay_us / (period_s * _US))) + 2
@@ -253,11 +254,10 @@ class BatchLink:
         self.down_best = np.full((self.r_down, n), -1, dtype=np.int64)
         self.newest = np.full(n, -1, dtype=np.int64)
         self.up_ordinal = np.zeros(n, dtype=np.uint64)
-        self.up_deliver = np.full((self.r_up, n), -1, dtype=np.int64)
-        self.up_rpm = np.zeros((self.r_up, 4, n))
-        self.up_sample = np.full((self.r_up, n), -1, dtype=np.int64)
-        self.up_torque = np.zeros((self.r_up, 3, n))
-        self.up_sat = np.zeros((self.r_up, 3, n), dtype=bool)
+        # Commands in flight, by delivery step: per vehicle one row of [deliver_us, sample, rpm x 4,
+        # torque x 3, saturated x 3] (floats; us and sample indices are exact), deliver_us -1 = none.
+        self.up_ring = np.zeros((self.r_up, n, 12))
+        self.up_ring[:, :, 0] = -1.0
         self.cmd_torque = np.zeros((3, n))  # the controller's torque and saturation flags of the sample whose
         self.cmd_sat = np.zeros((3, n), dtype=bool)  # command is in effect (0 before the first), as logged
         self.cmd_rpm = np.zeros((4, n))
@@ -274,9 +274,22 @@ class BatchLink:
         self._rows = np.arange(n)
 
     def _delivery_step(self, deliver_us: np.ndarray) -> np.ndarray:
-        """First step whose time (us) is at or after ``deliver_us``; ``n_steps`` if none (or lost)."""
-        k = np.searchsorted(self.t_us, deliver_us, side="left")
-        return np.where(deliver_us < 0, self.n_steps, k)
+        """First step whose time (us) is at or after ``deliver_us``; ``n_steps`` if none (or lost).
+
+        An estimate from the period, corrected against the step times (a binary search costs more)."""
+        n = self.n_steps
+        t_us = self.t_us
+        est = np.ceil(deliver_us * self._inv_period_us).astype(np.int64)
+        k = np.clip(est, 0, n)
+        down = (k > 0) & (t_us[np.maximum(k - 1, 0)] >= deliver_us)
+        while down.any():
+            k = k - down
+            down = (k > 0) & (t_us[np.maximum(k - 1, 0)] >= deliver_us)
+        up = (k < n) & (t_us[k] < deliver_us)
+        while up.any():
+            k = k + up
+            up = (k < n) & (t_us[k] < deliver_us)
+        return np.where(deliver_us < 0, n, k)
 
     def publish(self, k: int, meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Offer step ``k``'s messages down; return ``(has, j)``: who answers a sample now, and which one."""
@@ -340,25 +353,24 @@ class BatchLink:
             return
         rows = self._rows[ok]
         slots = kk[ok] % self.r_up
-        later = deliver[ok] >= self.up_deliver[slots, rows]
+        later = deliver[ok] >= self.up_ring[slots, rows, 0]
         rows, slots = rows[later], slots[later]
-        self.up_deliver[slots, rows] = deliver[rows]
-        self.up_rpm[slots, :, rows] = rpm[:, rows].T
-        self.up_sample[slots, rows] = j[rows]
-        self.up_torque[slots, :, rows] = torque[:, rows].T
-        self.up_sat[slots, :, rows] = sat[:, rows].T
+        payload = np.concatenate((deliver[None, rows], j[None, rows], rpm[:, rows], torque[:, rows], sat[:, rows]))
+        self.up_ring[slots, rows] = payload.T
 
     def command(self, k: int) -> np.ndarray:
         """The rotor speeds ``(4, N)`` applied over step ``k``: the newest command, or the stale policy's."""
         slot = k % self.r_up
-        new = self.up_deliver[slot] >= 0
+        ring = self.up_ring[slot]
+        new = ring[:, 0] >= 0.0
         if new.any():
-            self.cmd_rpm = np.where(new, self.up_rpm[slot], self.cmd_rpm)
-            self.cmd_sample = np.where(new, self.up_sample[slot], self.cmd_sample)
-            self.cmd_torque = np.where(new, self.up_torque[slot], self.cmd_torque)
-            self.cmd_sat = np.where(new, self.up_sat[slot], self.cmd_sat)
+            rows = ring.T
+            self.cmd_rpm = np.where(new, rows[2:6], self.cmd_rpm)
+            self.cmd_sample = np.where(new, rows[1].astype(np.int64), self.cmd_sample)
+            self.cmd_torque = np.where(new, rows[6:9], self.cmd_torque)
+            self.cmd_sat = np.where(new, rows[9:12] != 0.0, self.cmd_sat)
             self.arrival_k = np.where(new, k, self.arrival_k)
-            self.up_deliver[slot] = -1
+            ring[:, 0] = -1.0
         t = k * self.period
         waiting = self.arrival_k < 0
         fresh = ~waiting & (k - self.arrival_k <= self.stale_limit)
@@ -379,5 +391,6 @@ class BatchLink:
             rpm = self.cmd_rpm
         rpm = np.where(waiting, self.hover, rpm)
         self.state = code
-        self.state_steps[code, self._rows] += 1
+        for c in range(self.state_steps.shape[0]):
+            self.state_steps[c] += code == c
         return rpm

@@ -218,10 +218,15 @@ class BatchAISMC:
         sat = saturated & updated[None, :]
         if not sat.any():
             return
-        self.u = np.where(sat, applied, self.u)
-        self.theta = np.where(sat[None], self.theta - self.last_dtheta, self.theta)
-        self.last_dtheta = np.where(sat[None], 0.0, self.last_dtheta)
-        self.freeze = self.freeze | sat
+        idx = np.flatnonzero(sat.any(axis=0))  # the few vehicles that saturated
+        s = sat[:, idx]
+        u = self.u.copy()  # the array update returned is the caller's torque request: not changed here
+        u[:, idx] = np.where(s, applied[:, idx], u[:, idx])
+        self.u = u
+        th, d = self.theta[:, :, idx], self.last_dtheta[:, :, idx]
+        self.theta[:, :, idx] = np.where(s[None], th - d, th)
+        self.last_dtheta[:, :, idx] = np.where(s[None], 0.0, d)
+        self.freeze[:, idx] |= s
 
     def telemetry(self) -> dict[str, np.ndarray]:
         """Named states per axis, as the scalar telemetry keys (``sigma_roll``, ``theta0_yaw``, ...)."""
