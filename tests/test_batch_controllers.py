@@ -6,8 +6,8 @@ times with repeats and gaps, vehicles skipping samples, requests large enough to
 the torques and squared rotor speeds must agree to 1e-9 (relative) at every step.
 
 Closed loop: the batched engine against :func:`sitl.runner.run_inprocess` over the three paper
-scenarios (one batch of three vehicles per controller). Smooth laws (AISMC ``robust``, PID) must follow
-the same trajectory to 1e-9 rad at every step. The sign-switching laws (AISMC ``paper`` and ``printed``,
+scenarios (one batch of three vehicles per controller). Smooth laws (AISMC ``robust``, PID, SMC with a
+boundary layer, super-twisting, PX4) must follow the same trajectory to 1e-9 rad at every step. The sign-switching laws (AISMC ``paper`` and ``printed``,
 SMC) amplify rounding differences (numpy's and libm's sine differ in the last bit), so they are held to
 their metrics: same outcome, same number of steps, RMS and max errors within 1e-6 relative + 1e-9 rad.
 """
@@ -20,6 +20,7 @@ import numpy as np
 import pytest
 import yaml
 
+from controller.authority import vehicle_info
 from controller.mixer import Mixer
 from controller.reference import AttitudeSignal, SmoothStep, Sine
 from controller.registry import gains_from_mapping, make_controller
@@ -32,7 +33,7 @@ from sitl.runner import resolve_spec, run_inprocess
 ROOT = Path(__file__).resolve().parents[1]
 GAINS_DIR = ROOT / "scenarios" / "gains"
 PAPER = sorted((ROOT / "scenarios" / "paper").glob("*.yaml"))
-SIGN_SWITCHING = {"aismc:paper", "aismc:printed", "smc"}
+SIGN_SWITCHING = {"aismc", "aismc:printed", "smc"}
 
 
 def _presets() -> list[tuple[str, str]]:
@@ -67,12 +68,14 @@ def test_batched_law_equals_scalar_law_step_for_step(name: str, preset: str, pap
     rng = np.random.default_rng(7)
     v = paper_vehicle
     mixer = Mixer(v.arm_length_m, v.thrust_coeff_n_per_rpm2, v.drag_coeff_nm_per_rpm2, v.rotor_min_rpm, v.rotor_max_rpm)
-    scalars = [make_controller(name, gains, INERTIA) for _ in range(n)]
+    info = vehicle_info(mixer, v.hover_thrust_n, 0.001, 0.005, 0.01)  # what the controller may know
+    scalars = [make_controller(name, gains, INERTIA, vehicle=info) for _ in range(n)]
 
     class _Spec:  # the two fields BatchMixer reads
         vehicle = v
 
-    batch = BATCHED[name]([gains] * n, np.array([INERTIA] * n).T)
+    batch = BATCHED[name]([make_controller(name, gains, INERTIA, vehicle=info) for _ in range(n)],
+                          np.array([INERTIA] * n).T)
     bmixer = BatchMixer([_Spec()] * n)
     # Per vehicle: sample times with jitter, a repeat (dt = 0) and a gap longer than max_dt_s.
     t = np.cumsum(rng.uniform(0.005, 0.015, size=(steps, n)), axis=0)

@@ -172,7 +172,7 @@ def run_batch(
                 j = None
                 m = meas
             else:
-                has, j = link.publish(k, meas)
+                has, j = link.publish(k, meas, alive)
                 active = has & alive
                 m = link.sample(j, has)
                 jj = np.where(has, j, 0)
@@ -200,7 +200,7 @@ def run_batch(
                 logged_torque, logged_sat = held_torque, held_sat
             else:
                 link.answer(k, rpm, j, active, torque, sat)
-                cmd = link.command(k)
+                cmd = link.command(k, alive)
                 # logged: the controller's values of the sample whose command is in effect
                 logged_torque, logged_sat = link.cmd_torque, link.cmd_sat
                 if ref_wire is not None:

@@ -291,8 +291,10 @@ class BatchLink:
             up = (k < n) & (t_us[k] < deliver_us)
         return np.where(deliver_us < 0, n, k)
 
-    def publish(self, k: int, meas: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Offer step ``k``'s messages down; return ``(has, j)``: who answers a sample now, and which one."""
+    def publish(self, k: int, meas: np.ndarray, alive: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Offer step ``k``'s messages down; return ``(has, j)``: who answers a sample now, and which one.
+
+        Lost samples are counted for the vehicles still flying (``alive``)."""
         t_us = int(self.t_us[k])
         first, count, att = down_schedule(k, self.steps_per_s)
         d = self.down
@@ -303,7 +305,7 @@ class BatchLink:
             elif d.stateful:
                 d.offer(first + i, t_us)
         assert deliver is not None
-        self.down_lost += deliver < 0
+        self.down_lost += (deliver < 0) & alive
         if self.any_wire:
             meas = np.where(self.wire, meas.astype(np.float32).astype(np.float64), meas)
         self.meas_ring[k % self.r_down] = meas
@@ -358,8 +360,10 @@ class BatchLink:
         payload = np.concatenate((deliver[None, rows], j[None, rows], rpm[:, rows], torque[:, rows], sat[:, rows]))
         self.up_ring[slots, rows] = payload.T
 
-    def command(self, k: int) -> np.ndarray:
-        """The rotor speeds ``(4, N)`` applied over step ``k``: the newest command, or the stale policy's."""
+    def command(self, k: int, alive: np.ndarray) -> np.ndarray:
+        """The rotor speeds ``(4, N)`` applied over step ``k``: the newest command, or the stale policy's.
+
+        Steps per state are counted for the vehicles still flying (``alive``)."""
         slot = k % self.r_up
         ring = self.up_ring[slot]
         new = ring[:, 0] >= 0.0
@@ -392,5 +396,5 @@ class BatchLink:
         rpm = np.where(waiting, self.hover, rpm)
         self.state = code
         for c in range(self.state_steps.shape[0]):
-            self.state_steps[c] += code == c
+            self.state_steps[c] += (code == c) & alive
         return rpm

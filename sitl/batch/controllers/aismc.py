@@ -13,9 +13,9 @@ from typing import Sequence
 
 import numpy as np
 
-from controller.aismc import AISMCGains
+from controller.aismc import AISMC, AISMCGains
 
-from .base import SampleClock, euler_rates_array, stack_vec, uniform_field
+from .base import SampleClock, euler_rates_array, gains_of, stack_vec, uniform_field
 
 __all__ = ["BatchAISMC"]
 
@@ -40,14 +40,23 @@ class BatchAISMC:
     name = "aismc"
     telemetry_keys = ("sigma", "s", "theta0", "theta1", "theta2", "theta3", "theta4")
 
-    def __init__(self, gains: Sequence[AISMCGains], inertia: np.ndarray):
+    def __init__(self, controllers: Sequence[AISMC], inertia: np.ndarray):
+        gains: Sequence[AISMCGains] = gains_of(controllers)
         n = len(gains)
         self.switching = uniform_field("switching", "aismc", gains, "switching")
         self.law = uniform_field("law", "aismc", gains, "law")
         self.accel_estimate = uniform_field("accel_estimate", "aismc", gains, "accel_estimate")
-        bounded = {g.theta_min is not None for g in gains}
+        # Per axis and vehicle, what each scalar axis runs with (explicit gains and 'auto' values derived
+        # by controller.aismc_derive): the scalar controller's axis_params.
+        params = [c.axis_params for c in controllers]  # N x 3 AxisParams
+        bounded = {p.theta_min is not None for ps in params for p in ps}
         if len(bounded) != 1:
             raise ValueError("controller.gains.theta_min of aismc is null for some vehicles of the batch and set for others")
+
+        def per_axis(field: str) -> np.ndarray:  # (5, 3, N) or (3, N)
+            return np.array([[getattr(p, field) for p in ps] for ps in params], dtype=float).transpose(
+                *((2, 1, 0) if np.ndim(getattr(params[0][0], field)) else (1, 0)))
+
         self.l1 = stack_vec(gains, "lambda1")
         self.l2 = stack_vec(gains, "lambda2")
         self.c = stack_vec(gains, "c")
@@ -55,21 +64,20 @@ class BatchAISMC:
         self.a = self.l1 + self.c
         self.beta_e_dot = self.l2 + self.c * self.l1
         self.beta_e = self.c * self.l2
-        gamma = stack_vec(gains, "gamma")  # (5, N), the same on every axis
-        self.g0, self.g1, self.g2 = gamma[0][None, :], gamma[1][None, :], gamma[2][None, :]
-        self.g3_a = gamma[3][None, :] * self.a
-        self.g4_a = gamma[4][None, :] * self.a
-        self._g14 = np.stack((np.broadcast_to(self.g1, self.a.shape), np.broadcast_to(self.g2, self.a.shape),
-                              self.g3_a, self.g4_a))
+        gamma = per_axis("gamma")  # (5, 3, N)
+        self.g0, self.g1, self.g2 = gamma[0], gamma[1], gamma[2]
+        self.g3_a = gamma[3] * self.a
+        self.g4_a = gamma[4] * self.a
+        self._g14 = np.stack((self.g1, self.g2, self.g3_a, self.g4_a))
         self._dt_cache: tuple[float, np.ndarray, np.ndarray] | None = None
         self.period_hint: float | None = None  # the usual sample step, s (set from the first update)
-        self.theta_init = stack_vec(gains, "theta_init")[:, None, :]  # (5, 1, N)
-        self.eps = stack_vec(gains, "boundary_layer")
-        self.dz = stack_vec(gains, "adaptation_dead_zone")
+        self.theta_init = per_axis("theta_init")  # (5, 3, N)
+        self.eps = per_axis("boundary_layer")
+        self.dz = per_axis("dead_zone")
         self.bounded = bounded.pop()
         if self.bounded:
-            self.tmin = stack_vec(gains, "theta_min")[:, None, :]
-            self.tmax = stack_vec(gains, "theta_max")[:, None, :]
+            self.tmin = per_axis("theta_min")
+            self.tmax = per_axis("theta_max")
         self.leak = stack_vec(gains, "leakage")[None, :]  # (1, N)
         self.any_leak = bool(np.any(self.leak))
         self.accel_wc = 2.0 * math.pi * stack_vec(gains, "accel_filter_hz")[None, :]
@@ -78,7 +86,7 @@ class BatchAISMC:
         self.n = n
         self.u = np.zeros((3, n))
         self.v = np.zeros((3, n))
-        self.theta = np.repeat(self.theta_init, 3, axis=1).copy()  # (5, 3, N)
+        self.theta = self.theta_init.copy()  # (5, 3, N)
         self.int_e = np.zeros((3, n))
         self.e0 = np.zeros((3, n))
         self.e_prev = np.zeros((3, n))

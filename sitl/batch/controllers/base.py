@@ -1,8 +1,9 @@
 """What every batched controller shares: the sample-time rule and the Euler-rate map on arrays.
 
 Contract of a batched controller (one class per module of this package, registered in
-:data:`sitl.batch.controllers.BATCHED`): ``Cls(gains, inertia)`` with ``gains`` the scalar controller's
-gains dataclass per vehicle (a sequence of N) and ``inertia`` the nominal ``(3, N)`` kg m^2;
+:data:`sitl.batch.controllers.BATCHED`): ``Cls(controllers, inertia)`` with ``controllers`` the N
+vehicles' scalar controllers (fresh, as the runner builds them: the batched class reads their gains
+and derived parameters) and ``inertia`` the nominal ``(3, N)`` kg m^2;
 ``update(t, active, meas, ref) -> torque`` with ``t`` ``(N,)`` the sample times (s), ``active`` ``(N,)``
 the vehicles that process a sample now, ``meas`` ``(6, N)`` and ``ref`` ``(4, 3, N)`` (angle, rate, accel,
 jerk per axis), returning the ``(3, N)`` torque request (N m; meaningful where the vehicle updated);
@@ -17,7 +18,7 @@ from typing import Any, Sequence
 
 import numpy as np
 
-__all__ = ["SampleClock", "euler_rates_array", "uniform_field", "stack_vec"]
+__all__ = ["SampleClock", "euler_rates_array", "uniform_field", "stack_vec", "gains_of"]
 
 
 def euler_rates_array(roll: np.ndarray, pitch: np.ndarray, p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
@@ -62,3 +63,8 @@ def uniform_field(name: str, controller: str, gains: Sequence[Any], field: str) 
 def stack_vec(gains: Sequence[Any], field: str) -> np.ndarray:
     """A per-vehicle gains field as an array: a triple -> ``(3, N)``, a 5-vector -> ``(5, N)``, a float -> ``(N,)``."""
     return np.array([getattr(g, field) for g in gains], dtype=float).T
+
+
+def gains_of(controllers: Sequence[Any]) -> list[Any]:
+    """The gains dataclass of each scalar controller."""
+    return [c.gains for c in controllers]

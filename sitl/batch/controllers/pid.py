@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from controller.pid import PIDGains
 
 from .aismc import _wrap_row
-from .base import SampleClock, euler_rates_array, stack_vec
+from .base import SampleClock, euler_rates_array, gains_of, stack_vec
 
 __all__ = ["BatchPID"]
 
@@ -20,7 +20,8 @@ class BatchPID:
     name = "pid"
     telemetry_keys = ("integral",)
 
-    def __init__(self, gains: Sequence[PIDGains], inertia: np.ndarray):
+    def __init__(self, controllers: Sequence[Any], inertia: np.ndarray):
+        gains: Sequence[PIDGains] = gains_of(controllers)
         n = len(gains)
         self.kp = stack_vec(gains, "kp")
         self.ki = stack_vec(gains, "ki")

@@ -2,14 +2,14 @@
 
 from __future__ import annotations
 
-from typing import Sequence
+from typing import Any, Sequence
 
 import numpy as np
 
 from controller.smc import SMCGains
 
 from .aismc import _wrap_row
-from .base import SampleClock, euler_rates_array, stack_vec
+from .base import SampleClock, euler_rates_array, gains_of, stack_vec
 
 __all__ = ["BatchSMC"]
 
@@ -20,7 +20,8 @@ class BatchSMC:
     name = "smc"
     telemetry_keys = ("s",)
 
-    def __init__(self, gains: Sequence[SMCGains], inertia: np.ndarray):
+    def __init__(self, controllers: Sequence[Any], inertia: np.ndarray):
+        gains: Sequence[SMCGains] = gains_of(controllers)
         n = len(gains)
         self.C = stack_vec(gains, "C")
         self.K1 = stack_vec(gains, "K1")
