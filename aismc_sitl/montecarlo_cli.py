@@ -67,12 +67,13 @@ def write_study(result: StudyResult, out_dir: Path, plots: bool = True, exemplar
     """Write the files of the module docstring into ``out_dir``; returns their paths."""
     out_dir.mkdir(parents=True, exist_ok=True)
     written = []
-    table = result.table()
     path = out_dir / "samples.csv"
-    with path.open("w", newline="") as fh:
-        writer = csv.DictWriter(fh, fieldnames=list(table[0]))
-        writer.writeheader()
-        for row in table:
+    with path.open("w", newline="") as fh:  # streamed: N = 100,000 rows per controller need not fit as dicts
+        writer = None
+        for row in result.iter_rows():
+            if writer is None:
+                writer = csv.DictWriter(fh, fieldnames=list(row))
+                writer.writeheader()
             writer.writerow({k: (repr(v) if isinstance(v, float) else v) for k, v in row.items()})
     written.append(path)
     s = result.study

@@ -329,7 +329,10 @@ class StudyResult:
 
     def table(self) -> list[dict[str, Any]]:
         """One dict per (controller, sample): drawn values, verdict, metrics, replay command."""
-        out = []
+        return list(self.iter_rows())
+
+    def iter_rows(self) -> Iterator[dict[str, Any]]:
+        """:meth:`table` one row at a time (a file writer need not hold them all)."""
         for controller, cols in self.rows.items():
             for r in range(len(cols["sample"])):
                 i = int(cols["sample"][r])
@@ -341,8 +344,7 @@ class StudyResult:
                     if key not in ("sample", "status", "passed"):
                         row[key] = col[r].item()
                 row["replay"] = self.replay_command(controller, i)
-                out.append(row)
-        return out
+                yield row
 
 
 def replay_command(study: StudySpec, controller: str, seed: int, values: Mapping[str, Any]) -> str:
