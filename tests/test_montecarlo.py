@@ -160,3 +160,11 @@ def test_replayed_rows_with_a_link_reproduce_their_metrics(tmp_path: Path, capsy
         for axis in ("roll", "pitch", "yaw"):
             assert float(row[f"rms_error_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_error"], rel=1e-9)
             assert float(row[f"rms_u_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_u"], rel=1e-9)
+
+
+def test_the_committed_robustness_study_runs(tmp_path: Path) -> None:
+    """scenarios/studies/robustness.yaml (the study of docs/robustness.md) is valid, here with 2 short samples."""
+    assert main(["montecarlo", "--study", str(ROOT / "scenarios" / "studies" / "robustness.yaml"), "-n", "2",
+                 "--set", "duration_s=0.5", "--out", str(tmp_path), "--no-plots", "--quiet"]) == 0
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert len(summary["results"]) == 7 and summary["n"] == 2

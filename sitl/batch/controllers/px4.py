@@ -34,7 +34,7 @@ class BatchPX4:
         self.int_lim = stack_vec(gains, "int_lim")
         self.att = np.array([math.radians(g.integrator_attenuation_deg_s) for g in gains])
         self.dgyro_wc = 2.0 * math.pi * stack_vec(gains, "dgyro_cutoff_hz")
-        self.yaw_wc = 2.0 * math.pi * stack_vec(gains, "yaw_torque_cutoff_hz")
+        self.yaw_wc = 2.0 * math.pi * stack_vec(gains, "yaw_torque_cutoff_hz")  # (N,): one cut-off per vehicle
         self.yaw_on = stack_vec(gains, "yaw_torque_cutoff_hz") > 0.0
         self.tau = np.array([c.torque_authority_nm for c in controllers], dtype=float).T
         self.clock = SampleClock(n, stack_vec(gains, "max_dt_s"))
@@ -72,10 +72,10 @@ class BatchPX4:
         i_factor = np.maximum(0.0, 1.0 - (err_i / self.att) ** 2)
         new = self.integral + i_factor * kk * self.rate_i * err_i * dt
         integral = np.minimum(np.maximum(new, -self.int_lim), self.int_lim)
-        ky = 1.0 - np.exp(-self.yaw_wc[2] * dt)
-        yaw_f = np.where(self.yaw_on[2] & (dt > 0.0), self.yaw_f + ky * (out[2] - self.yaw_f),
-                         np.where(self.yaw_on[2], out[2], self.yaw_f))
-        out[2] = np.where(self.yaw_on[2] & (dt > 0.0), yaw_f, out[2])
+        ky = 1.0 - np.exp(-self.yaw_wc * dt)
+        yaw_f = np.where(self.yaw_on & (dt > 0.0), self.yaw_f + ky * (out[2] - self.yaw_f),
+                         np.where(self.yaw_on, out[2], self.yaw_f))
+        out[2] = np.where(self.yaw_on & (dt > 0.0), yaw_f, out[2])
         clamped = np.minimum(np.maximum(out, -1.0), 1.0)
         torque = clamped * self.tau
         vm = valid[None, :]
