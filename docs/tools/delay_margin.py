@@ -3,7 +3,7 @@
 The delay margin here is the largest one-way link latency ``L`` (the same each way, so a command is
 applied ``T ceil(L / T)`` twice after its sample) such that the run passes at ``L`` and at every
 latency of the grid below it. Two verdicts: the scenario's own criteria (``must_not_diverge``) and a
-tracking bound (RMS error of roll and pitch <= 0.05 rad, about 3 degrees, a third of the smallest
+tracking bound (RMS error of roll and pitch <= 0.05 rad, about 3 degrees, half the smallest
 reference step). The grid is 0 to 200 ms in steps of 5 ms; every latency of one (scenario, controller)
 pair is one vehicle of one batch.
 
