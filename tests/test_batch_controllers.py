@@ -14,6 +14,7 @@ their metrics: same outcome, same number of steps, RMS and max errors within 1e-
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -49,6 +50,18 @@ def _label(name: str, preset: str) -> str:
 
 
 PRESETS = _presets()
+
+
+def _scaled(gains, factor: float):
+    """``gains`` with every number (and every number of a tuple) multiplied by ``factor``."""
+    changes = {}
+    for f in dataclasses.fields(gains):
+        value = getattr(gains, f.name)
+        if isinstance(value, float):
+            changes[f.name] = value * factor
+        elif isinstance(value, tuple) and all(isinstance(x, float) for x in value):
+            changes[f.name] = tuple(x * factor for x in value)
+    return dataclasses.replace(gains, **changes)
 INERTIA = (0.1065, 0.1105, 0.140)
 SIGNAL = AttitudeSignal(SmoothStep(t_s=0.2, amplitude_rad=0.3), Sine(amplitude_rad=0.2, frequency_hz=0.7),
                         SmoothStep(t_s=0.5, amplitude_rad=3.0))
@@ -69,12 +82,14 @@ def test_batched_law_equals_scalar_law_step_for_step(name: str, preset: str, pap
     v = paper_vehicle
     mixer = Mixer(v.arm_length_m, v.thrust_coeff_n_per_rpm2, v.drag_coeff_nm_per_rpm2, v.rotor_min_rpm, v.rotor_max_rpm)
     info = vehicle_info(mixer, v.hover_thrust_n, 0.001, 0.005, 0.01)  # what the controller may know
-    scalars = [make_controller(name, gains, INERTIA, vehicle=info) for _ in range(n)]
+    # every vehicle its own gains (each number scaled by 1 + 5 % i): per-vehicle parameters must stay apart
+    per_vehicle = [_scaled(gains, 1.0 + 0.05 * i) for i in range(n)]
+    scalars = [make_controller(name, g, INERTIA, vehicle=info) for g in per_vehicle]
 
     class _Spec:  # the two fields BatchMixer reads
         vehicle = v
 
-    batch = BATCHED[name]([make_controller(name, gains, INERTIA, vehicle=info) for _ in range(n)],
+    batch = BATCHED[name]([make_controller(name, g, INERTIA, vehicle=info) for g in per_vehicle],
                           np.array([INERTIA] * n).T)
     bmixer = BatchMixer([_Spec()] * n)
     # Per vehicle: sample times with jitter, a repeat (dt = 0) and a gap longer than max_dt_s.
