@@ -31,7 +31,7 @@ import numpy as np
 from controller.types import AXES
 
 from ..core import CommandPolicy
-from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, reference_signal
+from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, ExitStatus, reference_signal
 from ..spec import ScenarioSpec
 from .controllers import make_batch_controller
 from .link import STATE_CODES, BatchLink
@@ -42,7 +42,8 @@ from .sensor import BatchSensor
 
 __all__ = ["run_batch", "BatchResult", "STATUS_NAMES", "check_batch", "SERIES_COLUMNS"]
 
-STATUS_NAMES = ("completed", "diverged", "controller_fault")
+# How a vehicle's run ended: the in-process runner's ExitStatus names, by code 0, 1, 2.
+STATUS_NAMES = tuple(s.name.lower() for s in (ExitStatus.COMPLETED, ExitStatus.DIVERGED, ExitStatus.CONTROLLER_FAULT))
 _COMPLETED, _DIVERGED, _FAULT = 0, 1, 2
 SERIES_COLUMNS = VEHICLE_COLUMNS + CONTROL_COLUMNS
 
@@ -120,7 +121,11 @@ def run_batch(
     series: bool = False,
     progress: Callable[[float], None] | None = None,
 ) -> BatchResult:
-    """Run every scenario of ``specs`` as one batch; see the module docstring."""
+    """Run every scenario of ``specs`` as one batch; see the module docstring.
+
+    ``policy``: what the vehicle does with late or missing commands (used where a vehicle has a link);
+    ``series``: keep every vehicle's time series (memory N x steps x 22 floats: for a few vehicles);
+    ``progress(fraction)`` is called about a hundred times."""
     wall0 = time.perf_counter()
     check_batch(specs)
     policy.check()
@@ -152,7 +157,6 @@ def run_batch(
     status = np.zeros(n, dtype=np.int64)
     held_torque = np.zeros((3, n))
     held_sat = np.zeros((3, n), dtype=bool)
-    rows = np.arange(n)
     cols: dict[str, np.ndarray] | None = None
     if series:
         cols = {c: np.full((n_steps, n), np.nan) for c in SERIES_COLUMNS}
@@ -232,7 +236,6 @@ def run_batch(
         for name, code in STATE_CODES.items():
             link_stats[f"{name}_s"] = link.state_steps[code] * period
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
-    del rows
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
                        time.perf_counter() - wall0, int(k_done) * n, loop_s)
 
