@@ -116,3 +116,9 @@ def test_a_controller_without_a_batched_law_is_an_error_pointing_to_the_scalar_e
     spec = dataclasses.replace(spec, controller=dataclasses.replace(spec.controller, name="nosuch"))
     with pytest.raises(UnsupportedController, match="controller.name: 'nosuch'.*scalar engine"):
         run_batch([spec])
+
+
+def test_a_wall_clock_is_an_error_naming_the_field() -> None:
+    spec = resolve_spec(S2, "pid", None, None)
+    with pytest.raises(ValueError, match="clock: 'realtime'"):
+        run_batch([dataclasses.replace(spec, clock="realtime")])

@@ -104,6 +104,10 @@ def check_batch(specs: Sequence[ScenarioSpec]) -> None:
     if not specs:
         raise ValueError("a batch needs at least one scenario")
     first = specs[0]
+    for s in specs:
+        if s.clock != "lockstep":
+            raise ValueError(f"clock: {s.clock!r} paces the MAVLink loop by the wall clock; the batched engine runs "
+                             "in simulated time (lockstep): use the scalar engine with transport 'mavlink', or clock lockstep")
     for name in ("duration_s", "control_rate_hz", "physics_dt_s", "reference"):
         v0 = getattr(first, name)
         for s in specs[1:]:
