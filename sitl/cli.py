@@ -122,12 +122,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         for axis, a in s["axes"].items():
             print(f"  {axis:5}  rms_error {a['rms_error']:.5f} rad  max {a['max_abs_error']:.5f} rad  "
                   f"rms_u {a['rms_u']:.4f} N m  chattering {a['chattering']['rms_hf']:.5f} N m")
-        if "passed" in s:
-            print(f"  criteria: {'passed' if s['passed'] else 'FAILED'}")
+        print(f"  verdict: {s['verdict'].upper()}: {s['verdict_reason']}")
         print(f"  wrote {out / 'timeseries.csv'} and {out / 'summary.json'}")
     if args.json:
         print(json.dumps(s, indent=2))
-    return EXIT_OK if (not result.diverged and s.get("passed", True)) else EXIT_FAILED
+    return EXIT_OK if (not result.diverged and s["passed"]) else EXIT_FAILED
 
 
 def cmd_compare(args: argparse.Namespace) -> int:

@@ -19,7 +19,7 @@ import numpy as np
 
 from controller.types import AXES
 
-__all__ = ["summarize", "chattering", "CHATTER_WINDOW_S"]
+__all__ = ["summarize", "chattering", "moving_average", "tracking_error", "CHATTER_WINDOW_S"]
 
 CHATTER_WINDOW_S = 0.1
 
@@ -28,16 +28,30 @@ def _wrap(a: np.ndarray) -> np.ndarray:
     return -np.remainder(-a + math.pi, 2.0 * math.pi) + math.pi
 
 
-def chattering(u: np.ndarray, t_s: np.ndarray) -> dict[str, float]:
-    """High-frequency RMS and total variation per second of one command signal (see module doc)."""
+def tracking_error(data: Mapping[str, np.ndarray], axis: str) -> np.ndarray:
+    """``angle - reference`` of one axis, rad (yaw wrapped to (-pi, pi])."""
+    err = data[axis] - data[f"{axis}_ref"]
+    return _wrap(err) if axis == "yaw" else err
+
+
+def moving_average(u: np.ndarray, t_s: np.ndarray) -> np.ndarray:
+    """Centred moving average of ``u`` over :data:`CHATTER_WINDOW_S` (an odd number of samples, ends padded)."""
     if len(u) < 2:
-        return {"rms_hf": 0.0, "tv_per_s": 0.0}
+        return np.array(u, dtype=float)
     dt = float(np.median(np.diff(t_s)))
     n = max(1, int(round(CHATTER_WINDOW_S / dt)))
     if n % 2 == 0:
         n += 1
     padded = np.pad(u, (n // 2, n // 2), mode="edge")
-    avg = np.convolve(padded, np.ones(n) / n, mode="valid")
+    return np.convolve(padded, np.ones(n) / n, mode="valid")
+
+
+def chattering(u: np.ndarray, t_s: np.ndarray) -> dict[str, float]:
+    """High-frequency RMS and total variation per second of one command signal (see module doc)."""
+    if len(u) < 2:
+        return {"rms_hf": 0.0, "tv_per_s": 0.0}
+    dt = float(np.median(np.diff(t_s)))
+    avg = moving_average(u, t_s)
     duration = float(t_s[-1] - t_s[0]) or dt
     return {
         "rms_hf": float(np.sqrt(np.mean((u - avg) ** 2))),
@@ -45,18 +59,12 @@ def chattering(u: np.ndarray, t_s: np.ndarray) -> dict[str, float]:
     }
 
 
-def summarize(
-    data: Mapping[str, np.ndarray],
-    diverged: bool,
-    criteria: Any | None = None,
-) -> dict[str, Any]:
-    """Per-axis metrics, the ``diverged`` flag and the pass/fail of ``criteria`` (a CriteriaSpec)."""
+def summarize(data: Mapping[str, np.ndarray], diverged: bool) -> dict[str, Any]:
+    """Per-axis metrics and the ``diverged`` flag. The pass/fail of the run is :func:`sitl.verdict.judge`."""
     t = data["t"]
     axes: dict[str, dict[str, Any]] = {}
     for axis in AXES:
-        err = data[axis] - data[f"{axis}_ref"]
-        if axis == "yaw":
-            err = _wrap(err)
+        err = tracking_error(data, axis)
         u = data[f"u_{axis}"]
         finite = np.isfinite(err)
         axes[axis] = {
@@ -66,21 +74,4 @@ def summarize(
             "max_abs_error": float(np.max(np.abs(err[finite]))) if finite.any() else None,
             "chattering": chattering(u, t),
         }
-    summary: dict[str, Any] = {"axes": axes, "diverged": bool(diverged)}
-    if criteria is not None:
-        summary["criteria"] = check_criteria(axes, diverged, criteria)
-        summary["passed"] = all(c["passed"] for c in summary["criteria"])
-    return summary
-
-
-def check_criteria(axes: Mapping[str, Mapping[str, Any]], diverged: bool, criteria: Any) -> list[dict[str, Any]]:
-    """One entry per criterion: what was checked, the bound, the value and whether it passed."""
-    out: list[dict[str, Any]] = []
-    if criteria.must_not_diverge:
-        out.append({"criterion": "must_not_diverge", "value": bool(diverged), "passed": not diverged})
-    for key, metric in (("max_rms_error_rad", "rms_error"), ("max_abs_error_rad", "max_abs_error")):
-        for axis, bound in getattr(criteria, key).items():
-            value = axes[axis][metric]
-            passed = value is not None and value <= bound
-            out.append({"criterion": f"{key}.{axis}", "bound": bound, "value": value, "passed": passed})
-    return out
+    return {"axes": axes, "diverged": bool(diverged)}

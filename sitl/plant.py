@@ -9,8 +9,9 @@ What acts on the body, in order:
 1. Commands are clipped to ``[rotor_min_rpm, rotor_max_rpm]`` (they are validated upstream; a NaN or
    infinite command raises ``ValueError`` naming the rotor).
 2. Faults, evaluated at each sub-step start: a :class:`~sitl.spec.StuckRotor` turns at its speed whatever
-   it is commanded; a :class:`~sitl.spec.LossOfEffectiveness` multiplies that rotor's thrust and drag
-   by ``1 - loss`` (several losses on one rotor multiply).
+   it is commanded; a :class:`~sitl.spec.LossOfEffectiveness` multiplies that rotor's thrust by
+   ``1 - thrust_loss`` and its drag by ``1 - drag_loss`` (several losses on one rotor multiply). Each acts
+   from its ``t_s`` until its ``end_s``, and a loss with ``ramp_s`` grows linearly to its full value.
 3. Rotor lag (``motor_time_constant_s`` set): each speed approaches its command as a first-order lag,
    solved exactly, so the torque seen by every RK4 stage uses the rotor speed at that stage's time.
 4. Torque = eq. (2) of the actual speeds with the vehicle's TRUE ``b``, ``d``, ``l`` (the vehicle passed in
@@ -41,18 +42,28 @@ __all__ = ["Plant", "Fault", "derivative", "fault_state"]
 Fault = Union[LossOfEffectiveness, StuckRotor]
 _NO_STUCK = (None, None, None, None)
 _FULL_EFFECT = (1.0, 1.0, 1.0, 1.0)
+Effect = tuple[float, float, float, float]
 _NAN_STATE = (math.nan,) * 6
 _INF = math.inf
 _new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
 
 
-def _rotor_torque(s: float, d: float, q1: float, q2: float, q3: float, q4: float) -> tuple[float, float, float]:
-    """Eq. (2): rotor torques (N m) from effective squared speeds (rpm^2); ``s = b l / sqrt(2)``."""
-    return (s * (q2 + q3 - q1 - q4), s * (q1 + q3 - q2 - q4), d * (q3 + q4 - q1 - q2))
+def _rotor_torque(
+    s: float, d: float, be: Effect, de: Effect, q1: float, q2: float, q3: float, q4: float
+) -> tuple[float, float, float]:
+    """Eq. (2): rotor torques (N m) from squared speeds (rpm^2) and the per-rotor thrust and drag
+    effectiveness; ``s = b l / sqrt(2)``."""
+    b1, b2, b3, b4 = be
+    d1, d2, d3, d4 = de
+    return (
+        s * (b2 * q2 + b3 * q3 - b1 * q1 - b4 * q4),
+        s * (b1 * q1 + b3 * q3 - b2 * q2 - b4 * q4),
+        d * (d3 * q3 + d4 * q4 - d1 * q1 - d2 * q2),
+    )
 
 
 def _check_faults(faults: Sequence[Fault]) -> tuple[Fault, ...]:
-    """Validate the faults (rotor 1..4, finite times, loss in [0, 1], speed >= 0); sorted by start time."""
+    """Validate the faults (rotor 1..4, finite times, losses in [0, 1], speed >= 0); sorted by start time."""
     checked = []
     for i, fault in enumerate(faults):
         where = f"faults[{i}]"
@@ -62,34 +73,48 @@ def _check_faults(faults: Sequence[Fault]) -> tuple[Fault, ...]:
             raise ValueError(f"{where}.rotor: expected an integer 1..4, got {fault.rotor!r}")
         if not math.isfinite(fault.t_s):
             raise ValueError(f"{where}.t_s: expected a finite time, got {fault.t_s!r}")
-        if isinstance(fault, LossOfEffectiveness) and not 0.0 <= fault.loss <= 1.0:
-            raise ValueError(f"{where}.loss: expected a fraction in [0, 1], got {fault.loss!r}")
+        if isinstance(fault, LossOfEffectiveness):
+            for name in ("thrust_loss", "drag_loss") if fault.loss is None else ("loss",):
+                if not 0.0 <= getattr(fault, name) <= 1.0:
+                    raise ValueError(f"{where}.{name}: expected a fraction in [0, 1], got {getattr(fault, name)!r}")
         if isinstance(fault, StuckRotor) and not (math.isfinite(fault.speed_rpm) and fault.speed_rpm >= 0.0):
             raise ValueError(f"{where}.speed_rpm: expected a finite speed >= 0, got {fault.speed_rpm!r}")
         checked.append(fault)
     return tuple(sorted(checked, key=lambda f: f.t_s))
 
 
-def fault_state(
-    faults: Sequence[Fault], t_s: float
-) -> tuple[tuple[float, float, float, float], tuple[float | None, float | None, float | None, float | None]]:
-    """Per-rotor ``(effectiveness, stuck_speed_rpm or None)`` at time ``t_s``; faults act from their ``t_s`` on.
+def fault_state(faults: Sequence[Fault], t_s: float) -> tuple[Effect, Effect, tuple[float | None, ...]]:
+    """Per rotor at time ``t_s``: ``(thrust effectiveness, drag effectiveness, stuck speed rpm or None)``.
 
-    Several losses on one rotor multiply; for several stuck faults on one rotor the latest started wins.
+    A fault acts on ``[t_s, end_s)``; a ramped loss acts with the part of it reached by then. Several
+    losses on one rotor multiply; for several stuck faults on one rotor the latest started wins.
     """
-    eff = [1.0, 1.0, 1.0, 1.0]
+    b_eff = [1.0, 1.0, 1.0, 1.0]
+    d_eff = [1.0, 1.0, 1.0, 1.0]
     stuck: list[float | None] = [None, None, None, None]
     latest = [-math.inf] * 4
     for fault in faults:
-        if fault.t_s > t_s:
+        if fault.t_s > t_s or (fault.end_s is not None and t_s >= fault.end_s):
             continue
         i = fault.rotor - 1
         if isinstance(fault, LossOfEffectiveness):
-            eff[i] *= 1.0 - fault.loss
+            k = fault.fraction_at(t_s)
+            b_eff[i] *= 1.0 - k * fault.thrust_loss
+            d_eff[i] *= 1.0 - k * fault.drag_loss
         elif fault.t_s >= latest[i]:
             stuck[i] = float(fault.speed_rpm)
             latest[i] = fault.t_s
-    return (eff[0], eff[1], eff[2], eff[3]), (stuck[0], stuck[1], stuck[2], stuck[3])
+    return tuple(b_eff), tuple(d_eff), tuple(stuck)  # type: ignore[return-value]
+
+
+def _fault_changes(faults: Sequence[Fault]) -> tuple[tuple[float, ...], tuple[tuple[float, float], ...]]:
+    """The times at which the fault state jumps (starts, ends) and the intervals in which it ramps."""
+    times = {f.t_s for f in faults} | {f.end_s for f in faults if f.end_s is not None}
+    ramps = tuple(
+        (f.t_s, f.t_s + f.ramp_s) for f in faults if isinstance(f, LossOfEffectiveness) and f.ramp_s > 0.0
+    )
+    times |= {t1 for _, t1 in ramps}
+    return tuple(sorted(times)), ramps
 
 
 def _clip_commands(rotor_cmd_rpm: Sequence[float], lo: float, hi: float) -> tuple[float, float, float, float]:
@@ -131,7 +156,7 @@ def derivative(
     :meth:`Mixer.forward_sq`, so that it is a second implementation, not a copy, for the oracle tests.
     """
     cmd = _clip_commands(rotor_cmd_rpm, vehicle.rotor_min_rpm, vehicle.rotor_max_rpm)
-    eff, stuck = fault_state(faults, t_s) if faults else (_FULL_EFFECT, _NO_STUCK)
+    b_eff, d_eff, stuck = fault_state(faults, t_s) if faults else (_FULL_EFFECT, _FULL_EFFECT, _NO_STUCK)
     tau = vehicle.motor_time_constant_s
     if tau is None:
         speeds = [cmd[i] if stuck[i] is None else stuck[i] for i in range(4)]
@@ -146,7 +171,9 @@ def derivative(
         vehicle.rotor_min_rpm,
         vehicle.rotor_max_rpm,
     )
-    u_r, u_p, u_y, _ = mixer.forward_sq(*(eff[i] * speeds[i] * speeds[i] for i in range(4)))
+    # Thrust (roll, pitch) from the thrust-effective squared speeds, drag (yaw) from the drag-effective ones.
+    u_r, u_p, _, _ = mixer.forward_sq(*(b_eff[i] * speeds[i] * speeds[i] for i in range(4)))
+    _, _, u_y, _ = mixer.forward_sq(*(d_eff[i] * speeds[i] * speeds[i] for i in range(4)))
     if disturbance is not None:
         d_r, d_p, d_y = disturbance.torque(t_s)
         u_r += d_r
@@ -176,7 +203,7 @@ class Plant:
     disturbance:
         External torque model, or None. A model whose ``is_zero`` is True is skipped.
     faults:
-        Rotor faults; each acts from its ``t_s`` on.
+        Rotor faults; each acts from its ``t_s`` until its ``end_s``.
     physics_dt_s:
         Longest RK4 sub-step, s.
     initial:
@@ -208,7 +235,7 @@ class Plant:
         self._rk4_coeffs = rk4_coefficients(vehicle.inertia)  # Euler's equations, computed once
         self._lo = vehicle.rotor_min_rpm
         self._hi = vehicle.rotor_max_rpm
-        self._fault_times = tuple(f.t_s for f in self.faults)
+        self._fault_times, self._ramps = _fault_changes(self.faults)
         self.reset(initial)
 
     def reset(self, initial: Attitude | None = None) -> None:
@@ -224,8 +251,9 @@ class Plant:
         hover = self.vehicle.hover_rpm
         self._rpm = (hover, hover, hover, hover)
         self._last_torque: tuple[float, float, float] = ZERO_TORQUE
-        self._fault_idx = 0  # number of faults started at the cached fault state
-        self._eff = _FULL_EFFECT
+        self._fault_idx = 0  # number of fault state changes passed at the cached fault state
+        self._b_eff = _FULL_EFFECT
+        self._d_eff = _FULL_EFFECT
         self._stuck = _NO_STUCK
 
     @property
@@ -249,10 +277,11 @@ class Plant:
         return Torque(*self._last_torque)
 
     def _faults_at(self, t_s: float) -> None:
-        """Refresh the cached per-rotor effectiveness and stuck speeds when a fault has started by ``t_s``."""
+        """Refresh the cached per-rotor effectiveness and stuck speeds when the fault state changed by ``t_s``
+        (a fault started or ended) or is changing (a ramp)."""
         idx = bisect_right(self._fault_times, t_s)
-        if idx != self._fault_idx:
-            self._eff, self._stuck = fault_state(self.faults[:idx], t_s)
+        if idx != self._fault_idx or any(t0 <= t_s < t1 for t0, t1 in self._ramps):
+            self._b_eff, self._d_eff, self._stuck = fault_state(self.faults, t_s)
             self._fault_idx = idx
 
     def advance(self, duration_s: float, rotor_cmd_rpm: Sequence[float]) -> None:
@@ -280,7 +309,7 @@ class Plant:
         dist = self._dist
         tau = self._tau
         faults = self.faults
-        eff = _FULL_EFFECT
+        b_eff = d_eff = _FULL_EFFECT
         stuck = _NO_STUCK
         if tau is not None:
             decay_end = math.exp(-h / tau)
@@ -290,22 +319,24 @@ class Plant:
                 t = t0 + i * h
                 if faults:
                     self._faults_at(t)
-                    eff = self._eff
+                    b_eff = self._b_eff
+                    d_eff = self._d_eff
                     stuck = self._stuck
                 if stuck is _NO_STUCK:
                     c1, c2, c3, c4 = cmd
                 else:
                     c1, c2, c3, c4 = (cmd[j] if stuck[j] is None else stuck[j] for j in range(4))
-                e1, e2, e3, e4 = eff
+                e1, e2, e3, e4 = b_eff
+                g1, g2, g3, g4 = d_eff
                 if tau is None:
                     # Rotor speeds = commands: the rotor torque is constant over the sub-step.
-                    q1 = e1 * c1 * c1
-                    q2 = e2 * c2 * c2
-                    q3 = e3 * c3 * c3
-                    q4 = e4 * c4 * c4
-                    ur = s * (q2 + q3 - q1 - q4)
-                    up = s * (q1 + q3 - q2 - q4)
-                    uy = dd * (q3 + q4 - q1 - q2)
+                    q1 = c1 * c1
+                    q2 = c2 * c2
+                    q3 = c3 * c3
+                    q4 = c4 * c4
+                    ur = s * (e2 * q2 + e3 * q3 - e1 * q1 - e4 * q4)
+                    up = s * (e1 * q1 + e3 * q3 - e2 * q2 - e4 * q4)
+                    uy = dd * (g3 * q3 + g4 * q4 - g1 * q1 - g2 * q2)
                     if dist is None:
                         total0 = (ur, up, uy)
                         x = rk4_step_coeffs(x, total0, total0, total0, coeffs, h)
@@ -340,9 +371,9 @@ class Plant:
                     f2 = c2 + (w2 - c2) * decay_end
                     f3 = c3 + (w3 - c3) * decay_end
                     f4 = c4 + (w4 - c4) * decay_end
-                    total0 = _rotor_torque(s, dd, e1 * w1 * w1, e2 * w2 * w2, e3 * w3 * w3, e4 * w4 * w4)
-                    um = _rotor_torque(s, dd, e1 * m1 * m1, e2 * m2 * m2, e3 * m3 * m3, e4 * m4 * m4)
-                    u1 = _rotor_torque(s, dd, e1 * f1 * f1, e2 * f2 * f2, e3 * f3 * f3, e4 * f4 * f4)
+                    total0 = _rotor_torque(s, dd, b_eff, d_eff, w1 * w1, w2 * w2, w3 * w3, w4 * w4)
+                    um = _rotor_torque(s, dd, b_eff, d_eff, m1 * m1, m2 * m2, m3 * m3, m4 * m4)
+                    u1 = _rotor_torque(s, dd, b_eff, d_eff, f1 * f1, f2 * f2, f3 * f3, f4 * f4)
                     if dist is not None:
                         d0 = dist(t)
                         dm = dist(t + 0.5 * h)

@@ -26,6 +26,7 @@ from mavlink_bridge.wire import wire_attitude, wire_rotor_rpm
 
 from .disturbances import DisturbanceModel
 from .metrics import summarize
+from .verdict import judge
 from .plant import Plant
 from .scenario import controller_spec, load_scenario
 from .sensors import Sensor
@@ -323,7 +324,8 @@ def build_summary(
     **extra: Any,
 ) -> dict[str, Any]:
     """``summary.json`` content: identification of the run, the metrics and how it ended."""
-    metrics = summarize(data, status is not ExitStatus.COMPLETED, spec.criteria)
+    completed = status is ExitStatus.COMPLETED
+    metrics = {**summarize(data, not completed), **judge(spec, data, completed)}
     n = len(data["t"])
     sim_time = n * spec.control_period_s
     summary: dict[str, Any] = {

@@ -30,6 +30,7 @@ import copy
 import dataclasses
 import difflib
 import functools
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -57,17 +58,25 @@ from .errors import ScenarioError
 from .spec import (
     CLOCK_MODES,
     AxisDisturbance,
+    ChatteringCriterion,
     ControllerSpec,
     CriteriaSpec,
+    DefaultVerdictSpec,
     DisturbanceSpec,
+    EstimateCriterion,
     GustSpec,
     LossOfEffectiveness,
     ReferenceSpec,
+    SaturationCriterion,
     ScenarioSpec,
     SensorNoiseSpec,
+    SettlingCriterion,
     StuckRotor,
+    TrackingCriterion,
     UncertaintySpec,
+    WindowSpec,
 )
+from .verdict import holding_tilt_rad, window_bounds
 from .vehicle import VehicleParams, finite_number as _finite, vehicle_from_mapping
 
 __all__ = [
@@ -673,9 +682,21 @@ _ROTOR = Integer(ge=1, le=4)
 _FAULT = Tagged(
     {
         "loss_of_effectiveness": Record(
-            LossOfEffectiveness, {"rotor": _ROTOR, "t_s": Number(ge=0.0), "loss": Number(ge=0.0, le=1.0)}
+            LossOfEffectiveness,
+            {
+                "rotor": _ROTOR,
+                "t_s": Number(ge=0.0),
+                "loss": Number(ge=0.0, le=1.0),
+                "thrust_loss": Number(ge=0.0, le=1.0),
+                "drag_loss": Number(ge=0.0, le=1.0),
+                "ramp_s": Number(ge=0.0),
+                "end_s": Number(ge=0.0),
+            },
         ),
-        "stuck": Record(StuckRotor, {"rotor": _ROTOR, "t_s": Number(ge=0.0), "speed_rpm": _RotorSpeed(ge=0.0)}),
+        "stuck": Record(
+            StuckRotor,
+            {"rotor": _ROTOR, "t_s": Number(ge=0.0), "speed_rpm": _RotorSpeed(ge=0.0), "end_s": Number(ge=0.0)},
+        ),
     },
     what="fault type",
 )
@@ -745,15 +766,130 @@ class _ControllerNode(Record):
         )
 
 
-def _axis_bounds() -> Record:
+def _axis_bounds(item: Number = Number(gt=0.0)) -> Record:
     # Built even when absent so that the field is a FrozenDict (hashable), not the dataclass's dict().
     return Record(
         lambda **bounds: FrozenDict(bounds),
-        {axis: Number(gt=0.0) for axis in AXES},
+        {axis: item for axis in AXES},
         required=(),
         what="axis",
         build_when_absent=True,
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# The criteria section: the default verdict, whole-run bounds and the checks (see sitl.verdict)
+
+
+class _Anchor(Node):
+    """A window boundary: a time >= 0 (s) or a named moment (checked against the scenario afterwards)."""
+
+    def build(self, value: Any, path: str, ctx: _Context) -> float | str:
+        if isinstance(value, str):
+            return value
+        return Number(ge=0.0).build(value, path, ctx)
+
+
+class _Ranges(Node):
+    """``{column: [lo, hi]}``: a closed interval per logged column."""
+
+    def build(self, value: Any, path: str, ctx: _Context) -> FrozenDict:
+        if not isinstance(value, Mapping) or not value:
+            raise ScenarioError(ctx.source, path, f"expected a mapping {{column: [lo, hi]}}, got {_got(value)}")
+        out = {}
+        for key, pair in value.items():
+            sub = _join(path, key)
+            if not isinstance(key, str) or not key:
+                raise ScenarioError(ctx.source, sub, "expected a column name")
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                raise ScenarioError(ctx.source, sub, f"expected [lo, hi], got {_got(pair)}")
+            lo, hi = (Number().build(v, _join(sub, i), ctx) for i, v in enumerate(pair))
+            if lo > hi:
+                raise ScenarioError(ctx.source, sub, f"expected lo <= hi, got [{_fmt(lo)}, {_fmt(hi)}]")
+            out[key] = (lo, hi)
+        return FrozenDict(out)
+
+    def child(self, key: Any, raw: Any) -> Node | None:
+        return Anything() if isinstance(key, str) else None
+
+
+_WINDOW = Record(
+    WindowSpec,
+    {"start": _Anchor(), "end": _Anchor(), "skip_s": Number(ge=0.0), "last_s": Number(gt=0.0)},
+    build_when_absent=True,
+)
+_CHECK = Tagged(
+    {
+        "tracking": Record(TrackingCriterion, {
+            "name": Text(), "window": _WINDOW, "max_rms_error_rad": _axis_bounds(), "max_abs_error_rad": _axis_bounds(),
+        }),
+        "settling": Record(SettlingCriterion, {
+            "name": Text(), "window": _WINDOW, "band_rad": _axis_bounds(), "within_s": Number(gt=0.0),
+        }),
+        "chattering": Record(ChatteringCriterion, {
+            "name": Text(), "window": _WINDOW, "max_rms_hf_nm": _axis_bounds(), "max_tv_per_s_nm": _axis_bounds(),
+        }),
+        "saturation": Record(SaturationCriterion, {
+            "name": Text(), "window": _WINDOW, "max_fraction": _axis_bounds(Number(ge=0.0, le=1.0)),
+        }),
+        "estimates": Record(EstimateCriterion, {
+            "name": Text(), "window": _WINDOW, "controller": Text(tuple(CONTROLLER_NAMES), what="controller"),
+            "ranges": _Ranges(),
+        }),
+    },
+    what="criterion type",
+)
+_DEFAULT_VERDICT = Record(
+    DefaultVerdictSpec,
+    {
+        "settle_s": Number(ge=0.0),
+        "peak_error_rad": Number(gt=0.0),
+        "sustained_error_rad": Number(gt=0.0),
+        "sustained_window_s": Number(gt=0.0),
+        "max_tilt_rad": Number(gt=0.0, le=math.pi / 2),
+    },
+)
+_CRITERIA = Record(
+    CriteriaSpec,
+    {
+        "max_rms_error_rad": _axis_bounds(),
+        "max_abs_error_rad": _axis_bounds(),
+        "must_not_diverge": Boolean(),
+        "default": _DEFAULT_VERDICT,
+        "checks": ListOf(_CHECK),
+        "loosened_because": Text(),
+    },
+    build_when_absent=True,
+)
+
+
+def _check_criteria(spec: ScenarioSpec) -> None:
+    """The checks that need the whole scenario: windows name moments it has and are not empty; a default
+    loosened (a larger number, ``must_not_diverge: false``) says why in ``criteria.loosened_because``."""
+    crit = spec.criteria
+    for i, check in enumerate(crit.checks):
+        try:
+            window_bounds(spec, check.window)
+        except ValueError as exc:
+            raise ScenarioError(spec.source, f"criteria.checks[{i}].window", str(exc)) from None
+    if crit.loosened_because.strip():
+        return
+    base = DefaultVerdictSpec()
+    for f in dataclasses.fields(DefaultVerdictSpec):
+        value, limit = getattr(crit.default, f.name), getattr(base, f.name)
+        if f.name == "max_tilt_rad":
+            limit = holding_tilt_rad(spec.vehicle)
+        if value is not None and value > limit * (1.0 + 1e-12):
+            raise ScenarioError(
+                spec.source, f"criteria.default.{f.name}",
+                f"{_fmt(value)} is looser than the default verdict's {_fmt(limit)}; "
+                "say why in criteria.loosened_because, or tighten it",
+            )
+    if not crit.must_not_diverge:
+        raise ScenarioError(
+            spec.source, "criteria.must_not_diverge",
+            "false loosens the default verdict; say why in criteria.loosened_because",
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -984,6 +1120,7 @@ class _ScenarioNode(Record):
                 f"expected at most {MAX_PHYSICS_STEPS:.0e} physics steps (duration_s / physics_dt_s), "
                 f"got {physics_steps:.3g}",
             )
+        _check_criteria(spec)
         return spec
 
 
@@ -1021,11 +1158,7 @@ SCENARIO_KEYS: dict[str, Node] = {
     ),
     "controller": _ControllerNode(),
     "link": _LinkNode(),
-    "criteria": Record(
-        CriteriaSpec,
-        {"max_rms_error_rad": _axis_bounds(), "max_abs_error_rad": _axis_bounds(), "must_not_diverge": Boolean()},
-        build_when_absent=True,
-    ),
+    "criteria": _CRITERIA,
 }
 
 

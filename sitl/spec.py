@@ -8,8 +8,9 @@ are the YAML keys), and the link impairments are :class:`mavlink_bridge.link.Lin
 
 from __future__ import annotations
 
+import math
 from dataclasses import dataclass, field
-from typing import Any, Mapping
+from typing import Any, Mapping, Union
 
 from mavlink_bridge.link import LinkSpec
 
@@ -25,6 +26,14 @@ __all__ = [
     "SensorNoiseSpec",
     "ControllerSpec",
     "CriteriaSpec",
+    "WindowSpec",
+    "TrackingCriterion",
+    "SettlingCriterion",
+    "ChatteringCriterion",
+    "SaturationCriterion",
+    "EstimateCriterion",
+    "Criterion",
+    "DefaultVerdictSpec",
     "ReferenceSpec",
     "ScenarioSpec",
     "CLOCK_MODES",
@@ -80,20 +89,61 @@ class UncertaintySpec:
 
 @dataclass(frozen=True)
 class LossOfEffectiveness:
-    """From ``t_s`` on, rotor ``rotor`` (1..4, eq. (2) order) gives ``1 - loss`` of its thrust and drag."""
+    """Rotor ``rotor`` (1..4, eq. (2) order) gives ``1 - thrust_loss`` of its thrust and ``1 - drag_loss`` of
+    its drag torque, from ``t_s`` until ``end_s`` (None: to the end of the run).
+
+    ``loss`` is the shorthand for the same loss of both (the paper's fault); give it, or ``thrust_loss``
+    and/or ``drag_loss`` (an absent one is 0), not both. With ``ramp_s > 0`` the loss grows linearly from 0
+    at ``t_s`` to its full value at ``t_s + ramp_s`` (gradual onset); when the fault clears at ``end_s`` the
+    rotor is whole again at once.
+    """
 
     rotor: int
     t_s: float
-    loss: float  # 0..1
+    loss: float | None = None  # 0..1, thrust and drag alike
+    thrust_loss: float | None = None  # 0..1, of b only
+    drag_loss: float | None = None  # 0..1, of d only
+    ramp_s: float = 0.0
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.loss is not None:
+            if self.thrust_loss is not None or self.drag_loss is not None:
+                raise ValueError("loss: give loss (thrust and drag alike) or thrust_loss/drag_loss, not both")
+            object.__setattr__(self, "thrust_loss", self.loss)
+            object.__setattr__(self, "drag_loss", self.loss)
+        elif self.thrust_loss is None and self.drag_loss is None:
+            raise ValueError("loss: missing; give loss, or thrust_loss and/or drag_loss")
+        else:
+            object.__setattr__(self, "thrust_loss", 0.0 if self.thrust_loss is None else self.thrust_loss)
+            object.__setattr__(self, "drag_loss", 0.0 if self.drag_loss is None else self.drag_loss)
+        if self.end_s is not None and not self.end_s > self.t_s:
+            raise ValueError(f"end_s: expected a time after t_s = {self.t_s!r} s, got {self.end_s!r}")
+        if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
+            raise ValueError(f"ramp_s: expected a finite duration >= 0, got {self.ramp_s!r}")
+
+    def fraction_at(self, t_s: float) -> float:
+        """How much of the full loss acts at ``t_s``: 0 before ``t_s``/after ``end_s``, the ramp in between."""
+        if t_s < self.t_s or (self.end_s is not None and t_s >= self.end_s):
+            return 0.0
+        if self.ramp_s > 0.0 and t_s < self.t_s + self.ramp_s:
+            return (t_s - self.t_s) / self.ramp_s
+        return 1.0
 
 
 @dataclass(frozen=True)
 class StuckRotor:
-    """From ``t_s`` on, rotor ``rotor`` (1..4) turns at ``speed_rpm`` whatever it is commanded."""
+    """From ``t_s`` until ``end_s`` (None: the end of the run), rotor ``rotor`` (1..4) turns at ``speed_rpm``
+    whatever it is commanded."""
 
     rotor: int
     t_s: float
     speed_rpm: float
+    end_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.end_s is not None and not self.end_s > self.t_s:
+            raise ValueError(f"end_s: expected a time after t_s = {self.t_s!r} s, got {self.end_s!r}")
 
 
 @dataclass(frozen=True)
@@ -124,13 +174,126 @@ class ControllerSpec:
         return self.name if self.preset == "paper" else f"{self.name}:{self.preset}"
 
 
+#: A window boundary: a time (s) or a named moment of the scenario, resolved by :func:`sitl.verdict.anchor_time`:
+#: ``start``, ``end``, ``fault`` (the earliest fault start), ``faults[i]`` / ``faults[i].end`` (that fault's
+#: start / clearing), ``reference.<axis>[i]`` (the start time of that reference term).
+Anchor = Union[float, str]
+
+
+@dataclass(frozen=True)
+class WindowSpec:
+    """The part of the run a criterion looks at: from ``start + skip_s`` to ``end``, or, with ``last_s``,
+    the last ``last_s`` seconds before ``end``. ``skip_s`` is the settling allowed after the start moment."""
+
+    start: Anchor = "start"
+    end: Anchor = "end"
+    skip_s: float = 0.0
+    last_s: float | None = None
+
+    def __post_init__(self) -> None:
+        if self.last_s is not None and (self.start != "start" or self.skip_s):
+            raise ValueError("last_s: give last_s (the last seconds before end) or start/skip_s, not both")
+
+
+@dataclass(frozen=True)
+class TrackingCriterion:
+    """RMS and max of ``|angle - reference|`` per axis over the window, rad (yaw wrapped)."""
+
+    window: WindowSpec = WindowSpec()
+    max_rms_error_rad: Mapping[str, float] = field(default_factory=dict)
+    max_abs_error_rad: Mapping[str, float] = field(default_factory=dict)
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class SettlingCriterion:
+    """Per axis, the error enters ``band_rad`` within ``within_s`` of the window's start and stays in it to
+    the window's end."""
+
+    band_rad: Mapping[str, float]
+    within_s: float
+    window: WindowSpec = WindowSpec()
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class ChatteringCriterion:
+    """Bounds on :func:`sitl.metrics.chattering` of the commanded torque over the window, per axis."""
+
+    window: WindowSpec = WindowSpec()
+    max_rms_hf_nm: Mapping[str, float] = field(default_factory=dict)
+    max_tv_per_s_nm: Mapping[str, float] = field(default_factory=dict)
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class SaturationCriterion:
+    """Fraction of control steps whose torque on the axis was clipped by the mixer, at most ``max_fraction``."""
+
+    max_fraction: Mapping[str, float]
+    window: WindowSpec = WindowSpec()
+    name: str = ""
+
+
+@dataclass(frozen=True)
+class EstimateCriterion:
+    """When ``controller`` runs, each named logged estimate (e.g. ``theta0_roll``) stays in ``[lo, hi]``
+    over the window. Another controller does not log them: the criterion then reads "not applicable"."""
+
+    controller: str
+    ranges: Mapping[str, tuple[float, float]]
+    window: WindowSpec = WindowSpec()
+    name: str = ""
+
+
+Criterion = Union[TrackingCriterion, SettlingCriterion, ChatteringCriterion, SaturationCriterion, EstimateCriterion]
+
+
+@dataclass(frozen=True)
+class DefaultVerdictSpec:
+    """The verdict every run gets: the vehicle held attitude (roll and pitch; yaw error tilts nothing).
+
+    Derived from what a tilt error does to a multirotor, not from any scenario: a tilt error ``e`` turns
+    ``sin(e)`` of the thrust sideways, an uncommanded horizontal acceleration of ``g tan(e)`` at constant
+    height. Held for ``T`` seconds it moves the vehicle ``g tan(e) T^2 / 2``.
+
+    * ``sustained_error_rad`` (10 deg) over any ``sustained_window_s`` (3 s, RMS): 1.7 m/s^2 sideways, 7.8 m
+      off station after 3 s. An attitude loop that holds that much error for that long has lost the
+      vehicle to an outer position loop and to a person watching.
+    * ``peak_error_rad`` (20 deg) at any instant: 3.6 m/s^2 sideways, a third of g; no transient of a
+      working attitude loop gets there (a step of the whole normal tilt envelope, ArduCopter's default
+      ANGLE_MAX of 30 deg, would have to go two-thirds unanswered).
+    * ``max_tilt_rad`` (None: derived per vehicle by :func:`sitl.verdict.holding_tilt_rad`): the tilt beyond
+      which all four rotors at full speed no longer carry the weight, ``acos(m g / (4 b w_max^2))``; past
+      it the vehicle falls whatever it commands.
+    * ``settle_s`` (1 s): the start of the run not judged for error (a scenario may start off its reference).
+
+    A scenario may tighten each number (smaller); a larger one is a loosening and needs
+    ``criteria.loosened_because``.
+    """
+
+    settle_s: float = 1.0
+    peak_error_rad: float = math.radians(20.0)
+    sustained_error_rad: float = math.radians(10.0)
+    sustained_window_s: float = 3.0
+    max_tilt_rad: float | None = None
+
+
 @dataclass(frozen=True)
 class CriteriaSpec:
-    """Optional pass criteria, checked against the summary."""
+    """What a run must do to pass: the default verdict (always), whole-run bounds and the listed checks.
+
+    ``max_rms_error_rad`` / ``max_abs_error_rad`` are whole-run bounds per axis (kept from the first
+    schema). ``loosened_because`` says why a scenario loosens the default (a larger default number, or
+    ``must_not_diverge: false``); the loader refuses a loosening without it.
+    """
 
     max_rms_error_rad: Mapping[str, float] = field(default_factory=dict)  # axis -> bound
     max_abs_error_rad: Mapping[str, float] = field(default_factory=dict)
     must_not_diverge: bool = True
+    default: DefaultVerdictSpec = DefaultVerdictSpec()
+    checks: tuple[Criterion, ...] = ()
+    loosened_because: str = ""
 
 
 @dataclass(frozen=True)

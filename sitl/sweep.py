@@ -15,7 +15,8 @@ Out (:func:`run_sweep`, in ``OUT``):
 * ``sweep.csv``: one row per point (:func:`csv_columns`): the axis values, controller, seed, ``status``
   (``completed``, ``diverged``, ``crashed``, ``timeout``) and ``reason``; per axis ``rms_error``,
   ``max_abs_error`` (rad), ``rms_u`` and ``chatter_rms_hf`` (N m); ``mean_rms_error`` (rad, mean over the
-  three axes), ``diverged``, ``passed``, ``wall_time_s``; and what replays the point: ``scenario``
+  three axes), ``diverged``, ``passed``, ``verdict`` (``passed`` or ``failed``, :func:`sitl.verdict.judge`,
+  the same rules as ``aismc-sitl run``) and ``verdict_reason``, ``wall_time_s``; and what replays the point: ``scenario``
   (absolute path), ``overrides`` (JSON, applied in this order), ``transport`` and ``replay``, the exact
   ``aismc-sitl run`` command line that reproduces the point's ``timeseries.csv`` byte for byte (in-process,
   or MAVLink in lockstep).
@@ -74,6 +75,7 @@ import yaml
 from controller.types import AXES
 
 from .errors import ScenarioError
+from .verdict import FAILED
 
 __all__ = [
     "SweepSpec",
@@ -372,6 +374,9 @@ def _metrics(summary: Mapping[str, Any] | None) -> dict[str, Any]:
     )
     row["diverged"] = None if summary is None else bool(summary.get("diverged"))
     row["passed"] = None if summary is None else summary.get("passed")
+    # The run's verdict by the rules of sitl.verdict (a diverged run fails them too); empty with no result.
+    row["verdict"] = None if summary is None else summary.get("verdict")
+    row["verdict_reason"] = None if summary is None else summary.get("verdict_reason")
     return row
 
 
@@ -1308,8 +1313,10 @@ def cmd_sweep(args: Any) -> int:
     result = run_sweep(spec, out, workers=workers, scheduler=scheduler,
                        progress=None if args.quiet else SweepProgress(), plots=not args.no_plots)
     c = result.counts
+    failed = sum(r.get("verdict") == FAILED for r in result.rows)
     print(f"sweep: {c['completed']} completed, {c['diverged']} diverged, {c['crashed']} crashed, "
-          f"{c['timeout']} timed out in {_fmt_duration(result.wall_time_s)}")
+          f"{c['timeout']} timed out in {_fmt_duration(result.wall_time_s)}; "
+          f"verdict: {failed} of {c['completed'] + c['diverged']} finished points failed their criteria")
     print(f"wrote {result.csv_path} and {result.json_path}")
     if result.plots:
         print(f"heatmaps: {', '.join(p.name for p in result.plots)}")

@@ -180,7 +180,8 @@ def test_all_sections(tmp_path: Path) -> None:
             {"type": "stuck", "rotor": 2, "t_s": 12.0, "speed_rpm": 4000},
         ],
         "sensor_noise": {"angle_bias_rad": [0.01, 0, 0]},
-        "criteria": {"max_rms_error_rad": {"roll": 0.02}, "must_not_diverge": False},
+        "criteria": {"max_rms_error_rad": {"roll": 0.02}, "must_not_diverge": False,
+                     "loosened_because": "this test only loads the section"},
     }
     spec = load_scenario(write_yaml(tmp_path, data, "ok.yaml"))
     assert spec.disturbance.roll.steps == ((5.0, 0.02),)
@@ -288,7 +289,7 @@ BAD_VALUES = [
         "fault key",
         {"faults": [{**FAULT, "rotr": 1}]},
         "faults[0].rotr",
-        r"expected one of \['loss', 'rotor', 't_s', 'type'\]",
+        r"expected one of \['drag_loss', 'end_s', 'loss', 'ramp_s', 'rotor', 't_s', 'thrust_loss', 'type'\]",
     ),
     (
         "reference term key",
