@@ -76,7 +76,7 @@ from .spec import (
     UncertaintySpec,
     WindowSpec,
 )
-from .verdict import holding_tilt_rad, window_bounds
+from .verdict import anchor_time, holding_tilt_rad, window_bounds
 from .vehicle import VehicleParams, finite_number as _finite, vehicle_from_mapping
 
 __all__ = [
@@ -815,7 +815,8 @@ class _Ranges(Node):
 
 _WINDOW = Record(
     WindowSpec,
-    {"start": _Anchor(), "end": _Anchor(), "skip_s": Number(ge=0.0), "last_s": Number(gt=0.0)},
+    {"start": _Anchor(), "end": _Anchor(), "skip_s": Number(ge=0.0), "last_s": Number(gt=0.0),
+     "first_s": Number(gt=0.0)},
     build_when_absent=True,
 )
 _CHECK = Tagged(
@@ -868,10 +869,15 @@ def _check_criteria(spec: ScenarioSpec) -> None:
     loosened (a larger number, ``must_not_diverge: false``) says why in ``criteria.loosened_because``."""
     crit = spec.criteria
     for i, check in enumerate(crit.checks):
+        path = f"criteria.checks[{i}].window"
         try:
+            for key in ("start", "end"):
+                where = f"{path}.{key}"
+                anchor_time(spec, getattr(check.window, key))
+            where = path
             window_bounds(spec, check.window)
         except ValueError as exc:
-            raise ScenarioError(spec.source, f"criteria.checks[{i}].window", str(exc)) from None
+            raise ScenarioError(spec.source, where, str(exc)) from None
     if crit.loosened_because.strip():
         return
     base = DefaultVerdictSpec()

@@ -113,7 +113,7 @@ class LossOfEffectiveness:
             object.__setattr__(self, "thrust_loss", self.loss)
             object.__setattr__(self, "drag_loss", self.loss)
         elif self.thrust_loss is None and self.drag_loss is None:
-            raise ValueError("loss: missing; give loss, or thrust_loss and/or drag_loss")
+            raise ValueError("no loss given: give loss (thrust and drag alike), or thrust_loss and/or drag_loss")
         else:
             object.__setattr__(self, "thrust_loss", 0.0 if self.thrust_loss is None else self.thrust_loss)
             object.__setattr__(self, "drag_loss", 0.0 if self.drag_loss is None else self.drag_loss)
@@ -183,16 +183,18 @@ Anchor = Union[float, str]
 @dataclass(frozen=True)
 class WindowSpec:
     """The part of the run a criterion looks at: from ``start + skip_s`` to ``end``, or, with ``last_s``,
-    the last ``last_s`` seconds before ``end``. ``skip_s`` is the settling allowed after the start moment."""
+    the last ``last_s`` seconds before ``end``. ``skip_s`` is the settling allowed after the start moment;
+    ``first_s`` ends the window that long after its start (or at ``end``, whichever is first)."""
 
     start: Anchor = "start"
     end: Anchor = "end"
     skip_s: float = 0.0
     last_s: float | None = None
+    first_s: float | None = None
 
     def __post_init__(self) -> None:
-        if self.last_s is not None and (self.start != "start" or self.skip_s):
-            raise ValueError("last_s: give last_s (the last seconds before end) or start/skip_s, not both")
+        if self.last_s is not None and (self.start != "start" or self.skip_s or self.first_s is not None):
+            raise ValueError("last_s: give last_s (the last seconds before end) or start/skip_s/first_s, not both")
 
 
 @dataclass(frozen=True)

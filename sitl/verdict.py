@@ -120,6 +120,8 @@ def window_bounds(spec: ScenarioSpec, window: WindowSpec) -> tuple[float, float]
         t0 = t1 - window.last_s
     else:
         t0 = anchor_time(spec, window.start) + window.skip_s
+        if window.first_s is not None:
+            t1 = min(t1, t0 + window.first_s)
     t0 = max(t0, 0.0)
     if not t0 < t1:
         raise ValueError(f"the window is empty: from {t0:g} s to {t1:g} s (the run lasts {spec.duration_s:g} s)")
@@ -204,10 +206,10 @@ def _default_entries(run: _Run, completed: bool) -> list[dict[str, Any]]:
     d = crit.default
     out: list[dict[str, Any]] = []
     if crit.must_not_diverge:
-        out.append(_entry("must_not_diverge", None, True, not completed, "", None if completed else
+        out.append(_entry("must_not_diverge", None, False, not completed, "", None if completed else
                           (float(t[-1]) if len(t) else 0.0), note="" if completed else "the run did not reach its end"))
     else:
-        out.append(_entry("must_not_diverge", None, True, not completed, "", None, NOT_APPLICABLE,
+        out.append(_entry("must_not_diverge", None, False, not completed, "", None, NOT_APPLICABLE,
                           note=f"loosened: {crit.loosened_because}"))
     end = spec.duration_s
     if d.settle_s < end:
@@ -348,7 +350,15 @@ def judge(spec: ScenarioSpec, data: Mapping[str, np.ndarray], completed: bool) -
     entries = _default_entries(run, completed) + _whole_run_entries(run)
     for i, check in enumerate(spec.criteria.checks):
         window = window_bounds(spec, check.window)
-        entries += _CHECKS[type(check)](run, check, window, f"{_check_name(check, i)}.")
+        name = _check_name(check, i)
+        if run.mask(*window).any():
+            entries += _CHECKS[type(check)](run, check, window, f"{name}.")
+        elif completed:  # a window shorter than a control period: nothing could be judged
+            entries.append(_entry(name, window, None, None, "", float(window[0]), FAILED,
+                                  note="no sample in the window (shorter than a control period)"))
+        else:
+            entries.append(_entry(name, window, None, None, "", None, NOT_APPLICABLE,
+                                  note="the run ended before the window"))
     failed = [e for e in entries if e["outcome"] == FAILED]
     if failed:
         first = min(failed, key=lambda e: math.inf if e["first_broken_s"] is None else e["first_broken_s"])

@@ -277,3 +277,80 @@ def test_reset_restores_the_initial_condition(paper_vehicle):
     assert (plant.state, plant.t_s, plant.rotor_rpm) == (TUMBLING, 0.0, _hover(paper_vehicle))
     plant.advance(0.01, _hover(paper_vehicle))
     assert plant.rotor_rpm[0] == 0.0  # the fault is re-applied after the reset
+
+
+# Fault forms: any rotor, thrust and drag apart, a ramped onset, an end time.
+
+
+def _torque_with(vehicle, faults, t_end_s=0.1, cmd=None):
+    """Total torque of the last sub-step after advancing to ``t_end_s`` at hover commands."""
+    plant = Plant(vehicle, None, faults, 0.01)
+    for _ in range(int(round(t_end_s / 0.01))):
+        plant.advance(0.01, cmd or _hover(vehicle))
+    return np.array(plant.last_torque_nm)
+
+
+@pytest.mark.parametrize("rotor", [1, 2, 3, 4])
+def test_loss_on_any_rotor_gives_the_eq_2_torque_of_the_weaker_rotor(paper_vehicle, rotor):
+    """Eq. (2): roll = s (q2 + q3 - q1 - q4), pitch = s (q1 + q3 - q2 - q4), yaw = d (q3 + q4 - q1 - q2); the
+    rotor that loses 30 % drops 0.3 of its q from its term, so each rotor's signs show."""
+    v = paper_vehicle
+    q = v.hover_rpm**2
+    s = v.thrust_coeff_n_per_rpm2 * v.arm_length_m / math.sqrt(2.0)
+    signs = {1: (-1, 1, -1), 2: (1, -1, -1), 3: (1, 1, 1), 4: (-1, -1, 1)}[rotor]
+    expected = -0.3 * q * np.array([signs[0] * s, signs[1] * s, signs[2] * v.drag_coeff_nm_per_rpm2])
+    got = _torque_with(v, (LossOfEffectiveness(rotor=rotor, t_s=0.0, loss=0.3),))
+    np.testing.assert_allclose(got, expected, rtol=1e-12, atol=1e-15)
+
+
+def test_thrust_loss_and_drag_loss_act_apart(paper_vehicle):
+    v = paper_vehicle
+    both = _torque_with(v, (LossOfEffectiveness(rotor=2, t_s=0.0, loss=0.4),))
+    thrust = _torque_with(v, (LossOfEffectiveness(rotor=2, t_s=0.0, thrust_loss=0.4),))
+    drag = _torque_with(v, (LossOfEffectiveness(rotor=2, t_s=0.0, drag_loss=0.4),))
+    np.testing.assert_allclose(thrust, [both[0], both[1], 0.0], rtol=1e-12, atol=1e-15)
+    np.testing.assert_allclose(drag, [0.0, 0.0, both[2]], rtol=1e-12, atol=1e-15)
+    assert both[2] != 0.0 and both[0] != 0.0
+
+
+def test_a_ramped_loss_grows_linearly_and_a_fault_with_an_end_clears(paper_vehicle):
+    v = paper_vehicle
+    full = _torque_with(v, (LossOfEffectiveness(rotor=3, t_s=0.0, loss=0.6),))
+    ramp = LossOfEffectiveness(rotor=3, t_s=0.0, loss=0.6, ramp_s=0.2)
+    # the last sub-step of a 0.1 s advance starts at 0.09 s: 0.09 / 0.2 of the loss
+    np.testing.assert_allclose(_torque_with(v, (ramp,), 0.1), 0.45 * full, rtol=1e-9)
+    np.testing.assert_allclose(_torque_with(v, (ramp,), 0.3), full, rtol=1e-12)
+    clears = LossOfEffectiveness(rotor=3, t_s=0.0, loss=0.6, end_s=0.05)
+    np.testing.assert_allclose(_torque_with(v, (clears,), 0.05), full, rtol=1e-12)  # last sub-step at 0.04 s
+    np.testing.assert_allclose(_torque_with(v, (clears,), 0.1), 0.0, atol=1e-15)
+    stuck = StuckRotor(rotor=4, t_s=0.0, speed_rpm=3000.0, end_s=0.05)
+    np.testing.assert_allclose(_torque_with(v, (stuck,), 0.1), 0.0, atol=1e-15)
+
+
+def test_ramped_and_cleared_faults_converge_to_solve_ivp(paper_vehicle):
+    """The stepper holds the fault state of each sub-step's start, scipy follows the continuous ramp: the
+    gap is first order in the sub-step (halves when it halves) and small at 1 ms."""
+    v = paper_vehicle
+    faults = (LossOfEffectiveness(rotor=2, t_s=0.1, thrust_loss=0.05, drag_loss=0.2, ramp_s=0.3, end_s=0.8),)
+    cmd = _hover(v)
+    sol = solve_ivp(lambda t, x: derivative(t, x, cmd, v, None, faults), (0.0, 1.0), [0.0] * 6,
+                    rtol=1e-11, atol=1e-13, max_step=0.0005)
+    gaps = []
+    for dt in (0.002, 0.001):
+        plant = Plant(v, None, faults, dt)
+        for _ in range(100):
+            plant.advance(0.01, cmd)
+        gaps.append(np.max(np.abs(np.array(plant.state) - sol.y[:, -1])))
+    assert 1.8 < gaps[0] / gaps[1] < 2.2, gaps
+    assert gaps[1] < 1e-3 * np.max(np.abs(sol.y[:, -1])), gaps
+
+
+@pytest.mark.parametrize(("kwargs", "problem"), [
+    (dict(loss=0.1, thrust_loss=0.2), "give loss .* or thrust_loss/drag_loss, not both"),
+    (dict(), "no loss given"),
+    (dict(loss=0.1, end_s=1.0), "end_s: expected a time after t_s"),
+    (dict(loss=0.1, ramp_s=-1.0), "ramp_s: expected a finite duration >= 0"),
+])
+def test_bad_loss_forms_are_named(kwargs, problem):
+    with pytest.raises(ValueError, match=problem):
+        LossOfEffectiveness(rotor=1, t_s=2.0, **kwargs)

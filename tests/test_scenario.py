@@ -121,8 +121,50 @@ def test_paper_scenario2_disturbance_and_uncertainty(scenarios_dir: Path) -> Non
     assert (d.roll.constant_nm, d.roll.sine_amplitude_nm, d.roll.sine_frequency_rad_s) == (0.06, 0.005, 4.0)
     assert d.gusts is None
     u = spec.uncertainty
-    assert (u.inertia_scale, u.thrust_coeff_scale, u.drag_coeff_scale) == (1.3, 1.3, 1.3)
+    assert (u.inertia_scale, u.thrust_coeff_scale, u.drag_coeff_scale) == (1.3, 0.7, 0.7)
     assert spec.faults == ()
+
+
+def test_paper_scenario2_plant_has_another_control_effectiveness_than_the_model(scenarios_dir: Path) -> None:
+    """The true plant's b l / J and d / J are 0.7 / 1.3 of what the controller's model has (scaling J, b
+    and d together would leave them, and so the attitude dynamics, exactly nominal)."""
+    from sitl.runner import build_plant
+
+    spec = load_scenario(scenarios_dir / PAPER_FILES[1])
+    true, model = build_plant(spec).vehicle, spec.vehicle
+    for axis in range(2):
+        ratio = (true.thrust_coeff_n_per_rpm2 * true.arm_length_m / true.inertia[axis]) / (
+            model.thrust_coeff_n_per_rpm2 * model.arm_length_m / model.inertia[axis])
+        assert ratio == pytest.approx(0.7 / 1.3)
+    assert (true.drag_coeff_nm_per_rpm2 / true.inertia[2]) / (model.drag_coeff_nm_per_rpm2 / model.inertia[2]) == (
+        pytest.approx(0.7 / 1.3))
+
+
+NEW_SCENARIOS = sorted(
+    str(p.relative_to(Path(__file__).resolve().parents[1] / "scenarios"))
+    for folder in ("faults", "uncertainty", "long", "noise")
+    for p in (Path(__file__).resolve().parents[1] / "scenarios" / folder).glob("*.yaml")
+)
+
+
+@pytest.mark.parametrize("rel", [*PAPER_FILES, *EXAMPLE_FILES, *NEW_SCENARIOS])
+def test_every_scenario_states_criteria_beyond_the_default(scenarios_dir: Path, rel: str) -> None:
+    spec = load_scenario(scenarios_dir / rel)
+    assert spec.criteria.checks and spec.criteria.must_not_diverge and not spec.criteria.loosened_because
+
+
+def test_new_scenarios_cover_rotors_sizes_times_and_forms(scenarios_dir: Path) -> None:
+    faults = {(f.rotor, f.thrust_loss, f.t_s) for rel in NEW_SCENARIOS if rel.startswith("faults/rotor")
+              for f in load_scenario(scenarios_dir / rel).faults}
+    assert faults == {(r, x, t) for r in (2, 4) for x in (0.3, 0.6) for t in (5.0, 20.0)}
+    weaker = load_scenario(scenarios_dir / "uncertainty/effectiveness-loss-40pct.yaml").faults
+    assert sorted(f.rotor for f in weaker) == [1, 2, 3, 4] and {f.thrust_loss for f in weaker} == {0.4}
+    forms = load_scenario(scenarios_dir / "faults/forms-ramp-clear-drag.yaml").faults
+    assert forms == (
+        LossOfEffectiveness(rotor=3, t_s=5.0, thrust_loss=0.5, ramp_s=2.0, end_s=15.0),
+        LossOfEffectiveness(rotor=1, t_s=20.0, drag_loss=0.5),
+    )
+    assert forms[0].drag_loss == 0.0 and forms[1].thrust_loss == 0.0
 
 
 def test_paper_scenario3_fault(scenarios_dir: Path) -> None:
@@ -285,6 +327,30 @@ BAD_VALUES = [
     # unknown keys, at every level
     ("top-level key", {"nmae": "x"}, "nmae", r"unknown scenario key; expected one of \[.*'name'"),
     ("nested key", {"disturbance": {"roll": {"constnt_nm": 1}}}, "disturbance.roll.constnt_nm", "'constant_nm'"),
+    ("fault loss twice", {"faults": [{**FAULT, "thrust_loss": 0.2}]}, "faults[0].loss",
+     "give loss .* or thrust_loss/drag_loss, not both"),
+    ("fault without a loss", {"faults": [{"type": "loss_of_effectiveness", "rotor": 1, "t_s": 1.0}]}, "faults[0]",
+     r"no loss given: give loss \(thrust and drag alike\), or thrust_loss and/or drag_loss"),
+    ("fault end before start", {"faults": [{**FAULT, "end_s": 0.5}]}, "faults[0].end_s", "expected a time after t_s"),
+    ("fault ramp", {"faults": [{**FAULT, "ramp_s": -1}]}, "faults[0].ramp_s", ">= 0"),
+    ("stuck end", {"faults": [{"type": "stuck", "rotor": 1, "t_s": 2.0, "speed_rpm": 100, "end_s": 1.0}]},
+     "faults[0].end_s", "expected a time after t_s"),
+    ("criteria check type", {"criteria": {"checks": [{"type": "wobble"}]}}, "criteria.checks[0].type",
+     "unknown criterion type 'wobble'"),
+    ("criteria check key", {"criteria": {"checks": [{"type": "tracking", "bound": 1}]}}, "criteria.checks[0].bound",
+     "unknown key for type 'tracking'"),
+    ("criteria axis", {"criteria": {"checks": [{"type": "tracking", "max_abs_error_rad": {"x": 1}}]}},
+     "criteria.checks[0].max_abs_error_rad.x", "unknown axis"),
+    ("criteria fraction", {"criteria": {"checks": [{"type": "saturation", "max_fraction": {"roll": 2}}]}},
+     "criteria.checks[0].max_fraction.roll", r"in \[0, 1\]"),
+    ("criteria range", {"criteria": {"checks": [{"type": "estimates", "controller": "aismc",
+                                                 "ranges": {"theta0_roll": [2, 1]}}]}},
+     "criteria.checks[0].ranges.theta0_roll", "expected lo <= hi"),
+    ("criteria settling", {"criteria": {"checks": [{"type": "settling", "band_rad": {"roll": 0.1}}]}},
+     "criteria.checks[0].within_s", "missing; required"),
+    ("criteria default key", {"criteria": {"default": {"peak": 1}}}, "criteria.default.peak", "unknown key"),
+    ("criteria window", {"criteria": {"checks": [{"type": "tracking", "window": {"skip_s": -1}}]}},
+     "criteria.checks[0].window.skip_s", ">= 0"),
     (
         "fault key",
         {"faults": [{**FAULT, "rotr": 1}]},

@@ -30,5 +30,33 @@ sensor_noise: {angle_std_rad: 0.002, rate_std_rad_s: 0.01}
 
 controller: {name: aismc, preset: robust}
 
+# "Held attitude for five minutes under noise" (scenarios/README.md): after the first second roll and pitch
+# within half the commanded 0.1 rad steps (0.05 rad), yaw within half its 0.3 rad steps (0.15 rad); the
+# rotors at a limit in at most 5 % of the steps; chattering at most 1 % of the axis's torque authority at
+# hover thrust (2.68 N m roll/pitch, 0.323 N m yaw); for AISMC, the switching gains each below half that
+# authority, all the way to 300 s.
 criteria:
   must_not_diverge: true
+  checks:
+    - name: follows-steps
+      type: tracking
+      window: {start: start, skip_s: 1.0}
+      max_abs_error_rad: {roll: 0.05, pitch: 0.05, yaw: 0.15}
+    - name: saturation
+      type: saturation
+      window: {start: start, skip_s: 1.0}
+      max_fraction: {roll: 0.05, pitch: 0.05, yaw: 0.05}
+    - name: chattering
+      type: chattering
+      window: {start: start, skip_s: 1.0}
+      max_rms_hf_nm: {roll: 0.027, pitch: 0.027, yaw: 0.0032}
+    - name: switching-gains
+      type: estimates
+      controller: aismc
+      ranges:
+        theta3_roll: [0.0, 1.34]
+        theta4_roll: [0.0, 1.34]
+        theta3_pitch: [0.0, 1.34]
+        theta4_pitch: [0.0, 1.34]
+        theta3_yaw: [0.0, 0.161]
+        theta4_yaw: [0.0, 0.161]

@@ -14,5 +14,11 @@ reference:
 
 controller: {name: aismc, preset: paper}
 
+# A smoke test: the default verdict (held attitude), and the vehicle answers every command: the error never
+# reaches the size of the commanded step (a controller that did not move would sit at it).
 criteria:
   must_not_diverge: true
+  checks:
+    - name: answers-commands
+      type: tracking
+      max_abs_error_rad: {roll: 0.1, pitch: 0.1, yaw: 0.2}

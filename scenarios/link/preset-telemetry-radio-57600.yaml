@@ -33,5 +33,19 @@ controller: {name: aismc, preset: robust}
 link:
   preset: telemetry-radio-57600
 
+# "Held attitude while following the commanded steps", the same bounds for every controller (not fitted
+# to any run; scenarios/README.md says where each number comes from). The default verdict applies on top.
+# - after the first second, roll and pitch within half the smallest commanded step (0.05 rad) at every
+#   instant, yaw within half its smallest step (0.1 rad): the vehicle visibly follows its command;
+# - in the last 3 s, roll and pitch within 1 deg (0.0175 rad) at every instant: it sits where commanded.
 criteria:
   must_not_diverge: true
+  checks:
+    - name: follows-steps
+      type: tracking
+      window: {start: start, skip_s: 1.0}
+      max_abs_error_rad: {roll: 0.05, pitch: 0.05, yaw: 0.1}
+    - name: holds-at-end
+      type: tracking
+      window: {last_s: 3.0}
+      max_abs_error_rad: {roll: 0.0175, pitch: 0.0175}

@@ -1,6 +1,6 @@
 # Paper, Section IV, scenario 2: time-varying disturbance with non-zero mean plus 30 % model uncertainty.
 name: paper-2-disturbance-uncertainty
-description: "Section IV scenario 2: 0.06 + 0.005 sin(4 t) N m on every axis, plant J, b, d 30 % larger"
+description: "Section IV scenario 2: 0.06 + 0.005 sin(4 t) N m on every axis, plant J 30 % larger, b and d 30 % smaller"
 vehicle: ../vehicles/paper-quad.yaml
 duration_s: 30.0
 physics_dt_s: 0.01            # the paper's fixed RK4 step
@@ -33,11 +33,28 @@ disturbance:
   all_axes: {constant_nm: 0.06, sine_amplitude_nm: 0.005, sine_frequency_rad_s: 4.0, sine_phase_rad: 0.0}
 
 # "30 % model uncertainty in the inertia, thrust coefficient, and drag coefficient": the paper gives no
-# direction; we take the true plant 30 % larger than the nominal model the controller uses.
-uncertainty: {inertia_scale: 1.3, thrust_coeff_scale: 1.3, drag_coeff_scale: 1.3}
+# direction. Scaling all three by the same factor changes nothing the attitude sees (b l / J, d / J and the
+# gyroscopic terms are ratios), so each is taken 30 % off toward the harder side: the true inertia 30 %
+# larger and the rotors 30 % weaker than the controller's model. Control effectiveness b l / J and d / J
+# are then 0.7 / 1.3 = 0.54 of nominal on every axis (docs/reproduction.md, "How scenario 2 reads the
+# paper's uncertainty"; scenarios/uncertainty/effectiveness-high.yaml has the other corner).
+uncertainty: {inertia_scale: 1.3, thrust_coeff_scale: 0.7, drag_coeff_scale: 0.7}
 
 controller: {name: aismc, preset: paper}
 
-# No sensor noise. Measured error bounds come later.
+# "Held attitude while following the commanded steps", the same bounds for every controller (not fitted
+# to any run; scenarios/README.md says where each number comes from). The default verdict applies on top.
+# - after the first second, roll and pitch within half the smallest commanded step (0.05 rad) at every
+#   instant, yaw within half its smallest step (0.1 rad): the vehicle visibly follows its command;
+# - in the last 3 s, roll and pitch within 1 deg (0.0175 rad) at every instant: it sits where commanded.
 criteria:
   must_not_diverge: true
+  checks:
+    - name: follows-steps
+      type: tracking
+      window: {start: start, skip_s: 1.0}
+      max_abs_error_rad: {roll: 0.05, pitch: 0.05, yaw: 0.1}
+    - name: holds-at-end
+      type: tracking
+      window: {last_s: 3.0}
+      max_abs_error_rad: {roll: 0.0175, pitch: 0.0175}
