@@ -39,6 +39,16 @@ def test_run_diverging_controller_exits_1(tmp_path):
     assert json.loads((tmp_path / "r" / "summary.json").read_text())["status"] == "diverged"
 
 
+def test_run_that_completes_but_fails_a_criterion_exits_1_and_says_which_and_when(tmp_path):
+    proc = cli("run", str(QUICK), "--controller", "pid", "--out", str(tmp_path / "r"),
+               "--set", "criteria.default.peak_error_rad=0.001")
+    assert proc.returncode == 1, proc.stderr
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["status"] == "completed" and summary["verdict"] == "failed" and summary["passed"] is False
+    line = next(ln for ln in proc.stdout.splitlines() if "verdict:" in ln)
+    assert line.strip().startswith("verdict: FAILED: default.peak_error.") and "broken at t=" in line, line
+
+
 def test_compare_prints_table_ii_and_writes_csv(tmp_path):
     proc = cli("compare", str(QUICK), "--controllers", "aismc", "pid", "smc", "--out", str(tmp_path), "--no-plots")
     assert proc.returncode == 0, proc.stderr

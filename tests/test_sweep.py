@@ -212,6 +212,7 @@ def test_inprocess_grid_writes_every_point(inprocess_sweep):
     assert list(rows[0]) == csv_columns(result.spec)
     by_ctrl = {c: [r for r in rows if r["controller"] == c] for c in ("pid", "aismc:printed")}
     assert all(r["status"] == "completed" and r["reason"] == "" for r in by_ctrl["pid"])
+    assert all(r["verdict"] in ("passed", "failed") and r["verdict_reason"] for r in by_ctrl["pid"])
     for r in by_ctrl["pid"]:
         assert 0 < float(r["mean_rms_error"]) < 0.05 and r["diverged"] == "False"
         for axis in ("roll", "pitch", "yaw"):
@@ -234,6 +235,7 @@ def test_diverging_point_is_recorded_with_its_reason_and_the_sweep_goes_on(inpro
     assert len(diverged) == 4
     for r in diverged:
         assert r["status"] == "diverged" and r["diverged"] is True
+        assert r["verdict"] == "failed" and "more failed" in r["verdict_reason"]  # the first break, and others
         assert r["reason"].startswith("diverged at t=") and "roll=" in r["reason"]
 
 

@@ -32,9 +32,10 @@ controller: {name: aismc, preset: robust}
 
 # "Held attitude for five minutes under noise" (scenarios/README.md): after the first second roll and pitch
 # within half the commanded 0.1 rad steps (0.05 rad), yaw within half its 0.3 rad steps (0.15 rad); the
-# rotors at a limit in at most 5 % of the steps; chattering at most 1 % of the axis's torque authority at
-# hover thrust (2.68 N m roll/pitch, 0.323 N m yaw); for AISMC, the switching gains each below half that
-# authority, all the way to 300 s.
+# rotors at a limit in at most 5 % of the steps; chattering at most what a linear attitude loop of 10 rad/s
+# bandwidth passes from this noise to its command, J sqrt((w sigma_rate)^2 + (w^2 sigma_angle)^2) =
+# 0.0238 / 0.0247 / 0.0313 N m; for AISMC, the switching gains each below half the axis's torque authority
+# at hover thrust (2.68 N m roll/pitch, 0.323 N m yaw), all the way to 300 s.
 criteria:
   must_not_diverge: true
   checks:
@@ -49,7 +50,7 @@ criteria:
     - name: chattering
       type: chattering
       window: {start: start, skip_s: 1.0}
-      max_rms_hf_nm: {roll: 0.027, pitch: 0.027, yaw: 0.0032}
+      max_rms_hf_nm: {roll: 0.0238, pitch: 0.0247, yaw: 0.0313}
     - name: switching-gains
       type: estimates
       controller: aismc

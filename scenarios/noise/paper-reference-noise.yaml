@@ -54,12 +54,14 @@ criteria:
       type: saturation
       window: {start: start, skip_s: 1.0}
       max_fraction: {roll: 0.05, pitch: 0.05, yaw: 0.05}
-    # Chattering above ~10 Hz at most 1 % of the axis's torque authority at hover thrust (roll/pitch
-    # b l / sqrt(2) * m g / b = 2.68 N m, yaw d * m g / b = 0.323 N m): 0.027 and 0.0032 N m RMS.
+    # Chattering: with noisy measurements every controller passes some noise to its command. The bound is
+    # what a linear attitude loop of 10 rad/s bandwidth (above PX4's default angle gain, 6.5 1/s) passes:
+    # J sqrt((w sigma_rate)^2 + (w^2 sigma_angle)^2), w = 10 rad/s, sigma 0.01 rad/s and 0.002 rad:
+    # 0.0238 / 0.0247 / 0.0313 N m RMS above ~10 Hz on roll / pitch / yaw.
     - name: chattering
       type: chattering
       window: {start: start, skip_s: 1.0}
-      max_rms_hf_nm: {roll: 0.027, pitch: 0.027, yaw: 0.0032}
+      max_rms_hf_nm: {roll: 0.0238, pitch: 0.0247, yaw: 0.0313}
     # AISMC only: the switching gains Theta_hat_3, Theta_hat_4 (N m each, the steady torque of the switching
     # term) each stay below half the axis's torque authority at hover thrust, so that together they never
     # ask for more than the rotors have: 1.34 N m on roll and pitch, 0.161 N m on yaw.

@@ -33,7 +33,8 @@ controller: {name: aismc, preset: paper}
 # to any run; scenarios/README.md says where each number comes from). The default verdict applies on top.
 # - after the first second, roll and pitch within half the smallest commanded step (0.05 rad) at every
 #   instant, yaw within half its smallest step (0.1 rad): the vehicle visibly follows its command;
-# - in the last 3 s, roll and pitch within 1 deg (0.0175 rad) at every instant: it sits where commanded.
+# - in the last 3 s, roll and pitch within 1 deg (0.0175 rad) at every instant: it sits where commanded;
+# - the rotors rarely at a limit and no chattering (below).
 criteria:
   must_not_diverge: true
   checks:
@@ -45,3 +46,15 @@ criteria:
       type: tracking
       window: {last_s: 3.0}
       max_abs_error_rad: {roll: 0.0175, pitch: 0.0175}
+    # Rotors at a limit in at most 5 % of the control steps on each axis: beyond brief transients the
+    # controller asks for more than the vehicle has, and the mixer's clipping, not the law, flies it.
+    - name: saturation
+      type: saturation
+      window: {start: start, skip_s: 1.0}
+      max_fraction: {roll: 0.05, pitch: 0.05, yaw: 0.05}
+    # The paper's "no chattering": above ~10 Hz at most 1 % of the axis's torque authority at hover thrust
+    # (roll/pitch b l / sqrt(2) * m g / b = 2.68 N m, yaw d * m g / b = 0.323 N m): 0.027 and 0.0032 N m RMS.
+    - name: chattering
+      type: chattering
+      window: {start: start, skip_s: 1.0}
+      max_rms_hf_nm: {roll: 0.027, pitch: 0.027, yaw: 0.0032}
