@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, Mapping, Sequence
+from typing import Any, Mapping
 
 import numpy as np
 
@@ -55,6 +55,7 @@ __all__ = [
     "anchor_time",
     "window_bounds",
     "holding_tilt_rad",
+    "describe",
     "TILT_AXES",
 ]
 
@@ -398,8 +399,3 @@ def _num(x: Any) -> str:
     if isinstance(x, float):
         return f"{x:.4g}"
     return str(x)
-
-
-def failed_names(entries: Sequence[Mapping[str, Any]]) -> list[str]:
-    """The names of the failed criteria, in order."""
-    return [e["criterion"] for e in entries if e["outcome"] == FAILED]
