@@ -167,6 +167,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
     s = result.summary
     print(f"{s['scenario']} / {s['controller']}: {s['status']}: {s['message']}")
     print(f"  {len(result.data['t'])} steps; failure: {s.get('failure')}")
+    print(f"  verdict: {s['verdict'].upper()}: {s['verdict_reason']}")
     print(f"  wrote {Path(args.out_dir) / 'timeseries.csv'} and {Path(args.out_dir) / 'summary.json'}")
     return EXIT_OK
 

@@ -79,6 +79,8 @@ def _row(r: RunResult) -> dict[str, Any]:
         row[f"chatter_rms_hf_{axis}"] = a["chattering"]["rms_hf"]
         row[f"chatter_tv_per_s_{axis}"] = a["chattering"]["tv_per_s"]
     row["passed"] = s.get("passed", "")
+    row["verdict"] = s.get("verdict", "")
+    row["verdict_reason"] = s.get("verdict_reason", "")
     return row
 
 
@@ -121,7 +123,7 @@ def format_details(results: Sequence[RunResult]) -> str:
     """Tracking error and chattering per run: RMS error (mrad), max error (mrad), HF RMS of u (mN m)."""
     lines = [
         "Tracking and chattering: RMS error / max |error| in mrad, chattering = RMS of u above ~10 Hz in mN m",
-        f"{'scenario':34}{'controller':14}{'status':11}"
+        f"{'scenario':34}{'controller':14}{'status':11}{'verdict':9}"
         + "".join(f"{'rms_' + a:>10}" for a in AXES)
         + "".join(f"{'max_' + a:>10}" for a in AXES)
         + "".join(f"{'chat_' + a:>11}" for a in AXES),
@@ -130,7 +132,7 @@ def format_details(results: Sequence[RunResult]) -> str:
         s = r.summary
         ax = s["axes"]
         lines.append(
-            f"{s['scenario'][:33]:34}{s['controller']:14}{s['status']:11}"
+            f"{s['scenario'][:33]:34}{s['controller']:14}{s['status']:11}{s.get('verdict', ''):9}"
             + "".join(f"{1e3 * ax[a]['rms_error']:>10.2f}" for a in AXES)
             + "".join(f"{1e3 * ax[a]['max_abs_error']:>10.2f}" for a in AXES)
             + "".join(f"{1e3 * ax[a]['chattering']['rms_hf']:>11.3f}" for a in AXES)

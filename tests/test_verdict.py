@@ -237,3 +237,14 @@ def test_rotor_2_losing_30_percent_with_no_controller_able_to_hold_fails_end_to_
     assert s["verdict"] == FAILED and s["passed"] is False
     first = min((e for e in s["criteria"] if e["outcome"] == FAILED), key=lambda e: e["first_broken_s"])
     assert first["first_broken_s"] >= 5.0
+
+
+def test_the_paper_pid_completes_scenario_3_and_fails_it_after_the_fault():
+    """The paper's point, now in the verdict: the PID runs to the end of scenario 3 (status `completed`)
+    but loses roll and pitch after the 10 s fault; it broke nothing before it."""
+    s = run_scenario(REPO / "scenarios/paper/scenario3-actuator-fault.yaml", controller="pid",
+                     transport="inprocess").summary
+    assert s["status"] == "completed" and s["verdict"] == FAILED
+    broken = [e["first_broken_s"] for e in s["criteria"] if e["outcome"] == FAILED]
+    assert broken and min(broken) >= 10.0
+    assert entry(s, "default.sustained_error.roll")["outcome"] == FAILED  # tens of degrees, held
