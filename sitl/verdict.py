@@ -115,18 +115,19 @@ def anchor_time(spec: ScenarioSpec, anchor: Anchor) -> float:
 
 
 def window_bounds(spec: ScenarioSpec, window: WindowSpec) -> tuple[float, float]:
-    """``(t0, t1)`` of a window, s; ``ValueError`` when it names an unknown moment or is empty."""
-    t1 = min(anchor_time(spec, window.end), spec.duration_s)
+    """``(t0, t1)`` of a window, s, cut to the run (then possibly empty: a run shortened below the window's
+    start). ``ValueError`` when it names an unknown moment or ends before it starts whatever the run's length."""
+    end = anchor_time(spec, window.end)
     if window.last_s is not None:
-        t0 = t1 - window.last_s
+        t0 = min(end, spec.duration_s) - window.last_s
     else:
         t0 = anchor_time(spec, window.start) + window.skip_s
         if window.first_s is not None:
-            t1 = min(t1, t0 + window.first_s)
+            end = min(end, t0 + window.first_s)
     t0 = max(t0, 0.0)
-    if not t0 < t1:
-        raise ValueError(f"the window is empty: from {t0:g} s to {t1:g} s (the run lasts {spec.duration_s:g} s)")
-    return t0, t1
+    if window.end != "end" and not t0 < end:
+        raise ValueError(f"the window is empty: from {t0:g} s to {end:g} s")
+    return t0, min(end, spec.duration_s)
 
 
 # --------------------------------------------------------------------------------------------------
@@ -352,7 +353,10 @@ def judge(spec: ScenarioSpec, data: Mapping[str, np.ndarray], completed: bool) -
     for i, check in enumerate(spec.criteria.checks):
         window = window_bounds(spec, check.window)
         name = _check_name(check, i)
-        if run.mask(*window).any():
+        if not window[0] < window[1]:
+            entries.append(_entry(name, window, None, None, "", None, NOT_APPLICABLE,
+                                  note=f"the run ({spec.duration_s:g} s) ends before the window starts"))
+        elif run.mask(*window).any():
             entries += _CHECKS[type(check)](run, check, window, f"{name}.")
         elif completed:  # a window shorter than a control period: nothing could be judged
             entries.append(_entry(name, window, None, None, "", float(window[0]), FAILED,
@@ -368,6 +372,9 @@ def judge(spec: ScenarioSpec, data: Mapping[str, np.ndarray], completed: bool) -
             reason += f" (and {len(failed) - 1} more failed)"
     else:
         reason = "every criterion held"
+        unjudged = [e["criterion"] for e in entries if e["outcome"] == NOT_APPLICABLE]
+        if unjudged:
+            reason += f" ({len(unjudged)} not applicable: {', '.join(unjudged)})"
     return {"verdict": FAILED if failed else PASSED, "verdict_reason": reason, "passed": not failed,
             "criteria": entries}
 

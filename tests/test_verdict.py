@@ -11,7 +11,7 @@ import numpy as np
 import pytest
 
 from sitl.errors import ScenarioError
-from sitl.runner import run_scenario
+from aismc_sitl import run_scenario
 from sitl.scenario import scenario_from_mapping
 from sitl.spec import DefaultVerdictSpec
 from sitl.verdict import FAILED, NOT_APPLICABLE, PASSED, anchor_time, holding_tilt_rad, judge, window_bounds
@@ -134,12 +134,20 @@ def test_window_anchors_resolve_to_the_scenario_times(tmp_path, anchor, t_s):
     ({"start": "faults[0]"}, r"window\.start: 'faults\[0\]': the scenario has 0 fault"),
     ({"end": "reference.roll[3]"}, r"window\.end: 'reference\.roll\[3\]': reference\.roll has 0 term"),
     ({"start": "middle"}, r"window\.start: unknown moment 'middle'"),
-    ({"start": 25.0, "skip_s": 10.0}, r"window: the window is empty: from 35 s to 30 s"),
+    ({"start": 20.0, "skip_s": 1.0, "end": 10.0}, r"window: the window is empty: from 21 s to 10 s"),
     ({"last_s": 3.0, "skip_s": 1.0}, r"window\.last_s: give last_s .* or start/skip_s/first_s, not both"),
 ])
 def test_a_window_the_scenario_cannot_have_is_named(tmp_path, window, problem):
     with pytest.raises(ScenarioError, match=rf"v\.yaml: criteria\.checks\[0\]\.{problem}"):
         spec_of(tmp_path, {"checks": [{"type": "tracking", "window": window, "max_abs_error_rad": {"roll": 0.1}}]})
+
+
+def test_a_window_cut_away_by_a_shorter_run_is_not_applicable_and_said(tmp_path):
+    spec = spec_of(tmp_path, {"checks": [{"name": "late", "type": "tracking", "window": {"start": 1.0},
+                                          "max_abs_error_rad": {"roll": 0.01}}]}, duration_s=0.5)
+    result = judge(spec, series(duration_s=0.5), True)
+    assert entry(result, "late")["outcome"] == NOT_APPLICABLE and result["verdict"] == PASSED
+    assert "not applicable: default.error, late" in result["verdict_reason"]
 
 
 def test_window_bounds_last_first_and_skip(tmp_path):

@@ -46,6 +46,7 @@ second), ``companion_summary.json`` (link statistics and how the run ended) and 
 from __future__ import annotations
 
 import argparse
+import dataclasses
 import enum
 import json
 import math
@@ -57,21 +58,22 @@ import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import TYPE_CHECKING, Any, Callable, Sequence, TextIO
+from typing import Any, Callable, Sequence, TextIO
 
 from pymavlink import mavutil
 
 from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
-from .endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
-from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
-from .events import emit
-from .signing import add_key_argument, load_key
-from .signals import StopSignals, die_with_parent
-
-if TYPE_CHECKING:
-    from sitl.spec import ScenarioSpec
+from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
+from mavlink_bridge.wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
+from mavlink_bridge.events import emit
+from mavlink_bridge.signing import add_key_argument, load_key
+from mavlink_bridge.signals import StopSignals, die_with_parent
+from sitl.errors import ScenarioError
+from sitl.runner import build_control_stack, load_spec, resolve_spec
+from sitl.scenario import default_vehicle_path, parse_override, scenario_from_mapping
+from sitl.spec import ScenarioSpec
 
 __all__ = [
     "CompanionOptions",
@@ -211,6 +213,10 @@ class LinkStats:
     def as_dict(self) -> dict[str, int]:
         return {name: getattr(self, name) for name in self.__slots__}
 
+
+
+# The argparse defaults are the options' own (one definition of each default).
+_DEFAULTS = {f.name: f.default for f in dataclasses.fields(CompanionOptions)}
 
 @dataclass
 class CompanionResult:
@@ -527,7 +533,7 @@ class _Companion:
         v = self.spec.vehicle
         rpm_min, rpm_max = v.rotor_min_rpm, v.rotor_max_rpm
 
-        fd = ep.conn.fd if getattr(ep.conn, "fd", None) is not None else ep.conn.port.fileno()
+        fd = ep.fileno()
         poller = select.poll()
         poller.register(fd, select.POLLIN)
         if stop.fd is not None:
@@ -744,7 +750,6 @@ def run_companion(
     CompanionError
         ``options.cpu`` cannot be used (exit code 2).
     """
-    from sitl.runner import build_control_stack  # the flight-model package; only this entry point needs it
 
     if options.cpu is not None:
         _pin_cpu(options.cpu)
@@ -793,25 +798,25 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "scenarios/vehicles/paper-quad.yaml with the aismc controller")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="pymavlink connection string of the vehicle link, e.g. udpout:127.0.0.1:14560")
-    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, smc); default: the scenario's")
+    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, smc, smc_bl, stsmc); default: the scenario's")
     p.add_argument("--seed", type=int, help="replace the scenario's seed")
     p.add_argument("--set", action="append", metavar="PATH=VALUE",
                    help="override a scenario field before validation (YAML value); repeatable")
     p.add_argument("--resolved-spec", metavar="FILE",
                    help="internal (the launcher): a resolved scenario saved by sitl.runner.save_spec; "
                         "replaces SCENARIO, --controller, --seed and --set")
-    p.add_argument("--sysid", type=int, default=1, help="our MAVLink system id (the vehicle's, as an onboard computer)")
-    p.add_argument("--compid", type=int, default=COMPANION_COMPONENT, help="our MAVLink component id")
-    p.add_argument("--target-system", type=int, default=1, help="system id of the vehicle")
-    p.add_argument("--target-component", type=int, default=1, help="component id of the vehicle")
-    p.add_argument("--group", type=int, default=DEFAULT_ROTOR_GROUP, help="SET_ACTUATOR_CONTROL_TARGET.group_mlx")
-    p.add_argument("--heartbeat-timeout", type=float, default=10.0, metavar="S",
+    p.add_argument("--sysid", type=int, default=_DEFAULTS["system_id"], help="our MAVLink system id (the vehicle's, as an onboard computer)")
+    p.add_argument("--compid", type=int, default=_DEFAULTS["component_id"], help="our MAVLink component id")
+    p.add_argument("--target-system", type=int, default=_DEFAULTS["target_system"], help="system id of the vehicle")
+    p.add_argument("--target-component", type=int, default=_DEFAULTS["target_component"], help="component id of the vehicle")
+    p.add_argument("--group", type=int, default=_DEFAULTS["rotor_group"], help="SET_ACTUATOR_CONTROL_TARGET.group_mlx")
+    p.add_argument("--heartbeat-timeout", type=float, default=_DEFAULTS["heartbeat_timeout_s"], metavar="S",
                    help="wall seconds to wait for the vehicle's HEARTBEAT (exit 3 after)")
-    p.add_argument("--vehicle-timeout", type=float, default=5.0, metavar="S",
+    p.add_argument("--vehicle-timeout", type=float, default=_DEFAULTS["vehicle_timeout_s"], metavar="S",
                    help="wall seconds of silence from the vehicle after which the run fails (exit 4)")
     p.add_argument("--live-reference", action="store_true",
                    help="start in live mode: the reference is only SET_ATTITUDE_TARGET")
-    p.add_argument("--command-filter-bandwidth", type=float, default=4.0, metavar="RAD_S",
+    p.add_argument("--command-filter-bandwidth", type=float, default=_DEFAULTS["command_filter_bandwidth_rad_s"], metavar="RAD_S",
                    help="bandwidth of the filter that smooths live setpoints, rad/s")
     p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
     p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")
@@ -831,8 +836,6 @@ def add_parser(subparsers: Any) -> None:
 
 def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
     """The :class:`~sitl.spec.ScenarioSpec` the arguments name (raises ScenarioError / ValueError)."""
-    from sitl.runner import load_spec, resolve_spec
-    from sitl.scenario import default_vehicle_path, parse_override, scenario_from_mapping
 
     if args.resolved_spec:
         given = [name for name, val in (("SCENARIO", args.scenario), ("--controller", args.controller),
@@ -849,7 +852,6 @@ def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
 
 
 def cmd_companion(args: argparse.Namespace) -> int:
-    from sitl.errors import ScenarioError
 
     die_with_parent()
 
@@ -888,7 +890,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m mavlink_bridge.companion --connect URL [SCENARIO] ...``: the subcommand on its own."""
+    """``python -m aismc_sitl.companion --connect URL [SCENARIO] ...``: the subcommand on its own."""
     parser = argparse.ArgumentParser(prog=_PROG, description=__doc__.splitlines()[0],
                                      formatter_class=argparse.ArgumentDefaultsHelpFormatter)
     _add_arguments(parser)

@@ -77,8 +77,8 @@ emulated here, in **simulated** time, between the plant and the socket:
   logs exactly as without emulation (``delivered`` is 1 and the observed link delays 0 by construction).
 
 In ``realtime`` the server does not emulate the link (an event ``link_not_emulated`` and a warning say
-so if it is not ideal): the wall-time relay (:mod:`mavlink_bridge.relay`, ``aismc-sitl relay``) between
-the two processes does; :func:`sitl.launcher.run_mavlink` starts it.
+so if it is not ideal): the wall-time relay (:mod:`aismc_sitl.relay`, ``aismc-sitl relay``) between
+the two processes does; :func:`aismc_sitl.launcher.run_mavlink` starts it.
 
 Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
 received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
@@ -158,7 +158,7 @@ import numpy as np
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.relay import link_to_dict
+from mavlink_bridge.link import link_to_dict
 from mavlink_bridge.signals import die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
@@ -174,9 +174,11 @@ from mavlink_bridge.wire import (
     usec_to_s,
 )
 
-from .errors import ScenarioError
-from .runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
-from .spec import CLOCK_MODES, ScenarioSpec
+from sitl.errors import ScenarioError
+from sitl.scenario import parse_override
+from sitl.runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
+from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
     "ServerOptions",
@@ -200,7 +202,6 @@ __all__ = [
     "main",
 ]
 
-STALE_POLICIES = ("hold", "hover", "cut")
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
@@ -242,19 +243,6 @@ _HEARTBEAT_INTERVAL_S = 1.0
 _MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 
 
-class StaleState(enum.IntEnum):
-    """Per-step command state; the value is the ``stale_state`` column code."""
-
-    FRESH = 0
-    HOLD = 1
-    HOVER = 2
-    CUT = 3
-    WAITING = 4
-
-
-_POLICY_STATE = {"hold": StaleState.HOLD, "hover": StaleState.HOVER, "cut": StaleState.CUT}
-
-
 class ServerStatus(enum.Enum):
     """How a served run ended; the value is a sentence for people."""
 
@@ -287,15 +275,20 @@ class ServerOptions:
     attitude_rate_hz: float | None = None
     rotor_group: int = DEFAULT_ROTOR_GROUP
     lockstep_timeout_s: float = 1.0
-    stale_policy: str = "hover"
-    stale_timeout_s: float = 0.1
-    max_command_age_s: float = 0.5  # sim s; refuse older answers (math.inf: no limit)
-    hover_decay_s: float = 0.5
+    stale_policy: str = CommandPolicy.stale_policy
+    stale_timeout_s: float = CommandPolicy.stale_timeout_s
+    max_command_age_s: float = CommandPolicy.max_command_age_s  # sim s; refuse older answers (math.inf: no limit)
+    hover_decay_s: float = CommandPolicy.hover_decay_s
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
     allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
+
+    @property
+    def policy(self) -> CommandPolicy:
+        """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
+        return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
 
     def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
         """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
@@ -372,15 +365,12 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
             f"attitude_rate_hz: expected a rate in (0, {MAX_ATTITUDE_RATE_HZ:g}] Hz (ATTITUDE.time_boot_ms has "
             f"1 ms resolution), got {rate!r}"
         )
-    if o.stale_policy not in STALE_POLICIES:
-        raise ValueError(f"stale_policy: expected one of {', '.join(STALE_POLICIES)}, got {o.stale_policy!r}")
+    o.policy.check()
     for name in ("speedup", "lockstep_timeout_s"):
         v = getattr(o, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"{name}: expected a finite positive number, got {v!r}")
-    if not (o.max_command_age_s > 0.0):  # NaN too
-        raise ValueError(f"max_command_age_s: expected a number > 0 (inf: no limit), got {o.max_command_age_s!r}")
-    for name in ("stale_timeout_s", "hover_decay_s", "wait_peer_s"):
+    for name in ("wait_peer_s",):
         v = getattr(o, name)
         if not (math.isfinite(v) and v >= 0.0):
             raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -491,28 +481,16 @@ class _Logs:
 
 
 def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
-    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``), counted
-    and logged to the tlog as :meth:`Endpoint.send_many` does it.
+    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``).
 
-    Endpoint has no call for pre-framed bytes: this writes through its socket writer (as ``send_many``
-    does) and its tlog file. The frames keep the sequence numbers they were given when offered to the link,
-    so the receiver's sequence-gap loss detection sees what the link lost.
+    The frames keep the sequence numbers they were given when offered to the link
+    (:meth:`Endpoint.frame`), so the receiver's sequence-gap loss detection sees what the link lost.
     """
-    datagram = b"".join(bufs)
-    if len(datagram) > _DATAGRAM_MAX_BYTES and len(bufs) > 1:  # a backlog of many steps: rare
+    if len(bufs) > 1 and sum(map(len, bufs)) > _DATAGRAM_MAX_BYTES:  # a backlog of many steps: rare
         for chunk in _datagram_chunks(bufs):
-            _send_frames(ep, chunk)
+            ep.write_frames(chunk)
         return
-    try:
-        ep._write(datagram)  # noqa: SLF001 (see the docstring)
-    except OSError as exc:
-        ep.stats[f"send_error_{exc.errno}"] += 1
-        return
-    ep.stats["sent"] += len(bufs)
-    tlog = ep._tlog  # noqa: SLF001 (see the docstring)
-    if tlog is not None:
-        stamp = ep.clock_us().to_bytes(8, "big")
-        tlog.write(stamp + stamp.join(bufs))  # one tlog entry per frame, all with the datagram's time stamp
+    ep.write_frames(bufs)
 
 
 def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
@@ -596,7 +574,7 @@ class _Server:
         self.status = ServerStatus.COMPLETED
         self.message = ""
         self.signal: int | None = None
-        self.state_steps = [0] * len(StaleState)
+        self.hold = CommandHold(options.policy, self.rate_hz, self.hover_rpm, self.rpm_lo)  # the stale policy
         self.lockstep_timeouts = 0
         self.lockstep_resumes = 0
         self.free_steps = 0
@@ -658,7 +636,7 @@ class _Server:
         usec = m.time_usec
         j = self.step_k if current else self._sample_of(usec)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and self.step_k * self.period_s - sample_t > self.o.max_command_age_s + 1e-9:
+        if not current and too_old(self.step_k * self.period_s, sample_t, self.o.max_command_age_s):
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
                                     f"(max_command_age_s {self.o.max_command_age_s:g})")
             return
@@ -718,13 +696,7 @@ class _Server:
     def _offer(self, t_s: float, msg: Any, sample: int, usec: int) -> float | None:
         """Frame ``msg`` now (it takes the next sequence number, as if sent) and offer it to the down
         direction at sim time ``t_s``; the link's fate for it (delivery time s, or None if lost)."""
-        ep = self.endpoint
-        mav = ep.mav
-        codec = ep.codec(msg._header.msgId)  # None for STATUSTEXT (char fields): pymavlink's pack
-        buf = codec.pack(msg, mav.seq, mav.srcSystem, mav.srcComponent) if codec is not None else msg.pack(mav)
-        mav.seq = (mav.seq + 1) % 256
-        mav.total_packets_sent += 1
-        mav.total_bytes_sent += len(buf)
+        buf = self.endpoint.frame(msg)
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
@@ -843,8 +815,6 @@ class _Server:
         rows_extend = self.rows.extend
         monotonic = time.monotonic
         cpu_yield = getattr(os, "sched_yield", lambda: None)
-        exp = math.exp
-        isfinite = math.isfinite
         period = self.period_s
         n_steps = self.n_steps
         limit = self.spec.divergence_limit_rad
@@ -853,14 +823,9 @@ class _Server:
         realtime = clock == "realtime"
         pace = period / o.speedup
         timeout_s = o.lockstep_timeout_s
-        stale_limit = int(math.floor(o.stale_timeout_s * self.rate_hz + 1e-9))  # steps a command stays fresh
-        policy_state = _POLICY_STATE[o.stale_policy]
-        decay_s = o.hover_decay_s
-        hover = self.hover_rpm
-        hover4 = (hover, hover, hover, hover)
-        cut4 = (self.rpm_lo,) * 4
+        hold = self.hold
+        select = hold.select
         steps_per_s = max(1, int(round(self.rate_hz)))
-        state_steps = self.state_steps
         tclock = self.tlog_clock
         tclock.wall = realtime
         lateness_append = self.lateness_s.append
@@ -870,24 +835,14 @@ class _Server:
         sample = [att, quat]  # ATTITUDE first: a reader that acts on it has the quaternion already
         down = self.down  # None: no link emulation (ideal link, or realtime)
         link = down is not None
-        offer = self._offer
         if link:
-            # The two per-step messages framed inline (what _offer does, minus the lookups per message).
+            frame = ep.frame
             submit = down.submit
             up_pop = self.up.pop_due  # type: ignore[union-attr]
             accept = self._accept_command
-            att_codec = ep.codec(att._header.msgId)
-            quat_codec = ep.codec(quat._header.msgId)
-            inline = att_codec is not None and quat_codec is not None
-            att_pack = att_codec.pack if att_codec is not None else None
-            quat_pack = quat_codec.pack if quat_codec is not None else None
             att_type, quat_type = att.get_type(), quat.get_type()
-            src_system, src_component = mav.srcSystem, mav.srcComponent
         delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
 
-        state = StaleState.WAITING
-        arrival_k = -1  # step at which the newest accepted command was first available
-        stale_since = 0.0
         free = False  # lockstep only: True after a timeout, until the peer answers again
         timeout_k = 0
 
@@ -924,20 +879,10 @@ class _Server:
                 # Offer this step's messages to the link at sim time t, release what is due at t in one
                 # datagram; the peer answers the newest ATTITUDE in it if it is newer than every one
                 # delivered before (its rule), so that is the sample to wait for (want = -1: none).
-                if inline:
-                    seq = mav.seq
-                    abuf = att_pack(att, seq, src_system, src_component)
-                    qbuf = quat_pack(quat, (seq + 1) % 256, src_system, src_component)
-                    mav.seq = (seq + 2) % 256
-                    mav.total_packets_sent += 2
-                    alen = len(abuf)
-                    qlen = len(qbuf)
-                    mav.total_bytes_sent += alen + qlen
-                    delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, alen) is None else 1.0
-                    submit(t, (qbuf, -1, -1), quat_type, qlen)  # only the ATTITUDE decides what the peer answers
-                else:
-                    delivered = 0.0 if offer(t, att, k, ms * 1000) is None else 1.0
-                    offer(t, quat, -1, -1)
+                abuf = frame(att)
+                qbuf = frame(quat)
+                delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, len(abuf)) is None else 1.0
+                submit(t, (qbuf, -1, -1), quat_type, len(qbuf))  # only the ATTITUDE decides what the peer answers
                 if k % steps_per_s == 0:
                     self._heartbeat(_MAV_STATE_ACTIVE, t)
                     self._system_time(t)
@@ -1005,31 +950,13 @@ class _Server:
             # -- choose the rotor speeds (stale policy)
             if self.cmd_new:
                 self.cmd_new = False
-                arrival_k = k
+                hold.arrived(k, self.cmd_rpm)  # type: ignore[arg-type]
                 self.cmd_applied += 1
-            if arrival_k < 0:
-                new_state = StaleState.WAITING
-                rpm = hover4
-            elif k - arrival_k <= stale_limit:
-                new_state = StaleState.FRESH
-                rpm = self.cmd_rpm
-            else:
-                new_state = policy_state
-                if state is StaleState.FRESH:
-                    stale_since = t
-                if new_state is StaleState.HOLD:
-                    rpm = self.cmd_rpm
-                elif new_state is StaleState.CUT:
-                    rpm = cut4
-                else:
-                    c = self.cmd_rpm
-                    f = exp(-(t - stale_since) / decay_s) if decay_s > 0.0 else 0.0
-                    rpm = (hover + (c[0] - hover) * f, hover + (c[1] - hover) * f,
-                           hover + (c[2] - hover) * f, hover + (c[3] - hover) * f)
+            state = hold.state
+            rpm = select(k, t)
+            new_state = hold.state
             if new_state is not state:
-                self._transition(t, state, new_state, arrival_k)
-                state = new_state
-            state_steps[new_state] += 1
+                self._transition(t, state, new_state, hold.arrival_k)
             j = self.cmd_sample  # age: a whole number of periods when the command answers one of our samples
             rows_extend((t, *x, *rpm_now, self.cmd_time_s, (k - j) * period if j >= 0 else t - self.cmd_sample_t,
                          float(new_state), delivered, roll, pitch, yaw, p, q, r))
@@ -1037,8 +964,7 @@ class _Server:
             advance(period, rpm)
             self.steps_done = k + 1
             x = plant.state
-            if not (abs(x.roll) < limit and abs(x.pitch) < limit and isfinite(x[2]) and isfinite(x[3])
-                    and isfinite(x[4]) and isfinite(x[5])):
+            if not within_limits(*x, limit):
                 self.status = ServerStatus.DIVERGED
                 t_end = (k + 1) * period
                 self.message = f"diverged at t={t_end:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
@@ -1129,7 +1055,7 @@ class _Server:
                 "free_steps": self.free_steps,
             },
             "realtime": self._lateness_stats(),
-            "stale_time_s": {s.name.lower(): self.state_steps[s] * self.period_s for s in StaleState},
+            "stale_time_s": {s.name.lower(): self.hold.state_steps[s] * self.period_s for s in StaleState},
             "stale_state_codes": {s.name.lower(): int(s) for s in StaleState},
             "link": self._link_summary(status != "running"),
             "endpoint": {
@@ -1377,8 +1303,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     """``aismc-sitl sim``; the exit code. Stdout carries JSON lines only, one object each:
     ``{"event": "ready", "peer": ...}`` once, ``{"event": "progress", "t_s": .., "steps": ..}`` about once a
     wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
-    from .scenario import parse_override
-
     die_with_parent()
     try:
         if args.resolved_spec:
@@ -1420,7 +1344,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sitl.mavlink_server ARGS`` = ``aismc-sitl sim ARGS``."""
+    """``python -m aismc_sitl.flight_model ARGS`` = ``aismc-sitl sim ARGS``."""
     parser = argparse.ArgumentParser(
         prog="aismc-sitl sim", description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
