@@ -137,9 +137,16 @@ def test_robust_recovers_from_any_single_rotor_loss_with_sensor_noise(rotor, los
     assert after.max() <= TILT_RECOVERED_MAX_NOISY_RAD, after.max()
 
 
+_S2_WEAKER = pytest.mark.xfail(strict=True, reason=(
+    "scenario 2's plant now has 0.54 of the model's control effectiveness (J x 1.3, b, d x 0.7): robust rms_hf "
+    "33-39 x the PID's on roll/pitch with angle noise (factor 25), Theta_hat_1 yaw at 0.57 of its range with "
+    "angle+rate noise; measured on the old nominal plant: 19-21 x and within half"))
+
+
 @pytest.mark.parametrize("noise", [{"angle_std_rad": 2e-3}, {"angle_std_rad": 2e-3, "rate_std_rad_s": 1e-2}],
                          ids=["angle", "angle+rate"])
-@pytest.mark.parametrize("scenario", PAPER, ids=["s1", "s2", "s3"])
+@pytest.mark.parametrize("scenario", [PAPER[0], pytest.param(PAPER[1], marks=_S2_WEAKER), PAPER[2]],
+                         ids=["s1", "s2", "s3"])
 def test_robust_chatters_within_the_stated_factor_of_the_pid_with_estimates_off_their_bounds(scenario, noise):
     """With sensor noise (seeds 0 and 1): rms_hf of the robust AISMC's torque <= CHATTER_FACTOR_VS_PID x the
     paper PID's on every axis, and Theta_hat_1..4 stay below half their derived range (they adapt to the

@@ -85,9 +85,10 @@ def test_saturation_begins_in_the_documented_windows_at_100hz():
     assert r.summary["axes"]["roll"]["chattering"]["rms_hf"] > 1.0
 
 
-@pytest.mark.parametrize("case, lo, hi", [("s1", 0.01, 0.03), ("s2", 0.10, 0.18), ("s3", 0.015, 0.04)])
+@pytest.mark.parametrize("case, lo, hi", [("s1", 0.01, 0.03), ("s2", 0.33, 0.45), ("s3", 0.015, 0.04)])
 def test_yaw_already_saturates_in_the_30s_paper_runs(case, lo, hi):
-    """The 30 s paper runs at 100 Hz: yaw saturated 1.9 / 13.6 / 2.8 % of the time (the anti-windup acts)."""
+    """The 30 s paper runs at 100 Hz: yaw saturated 1.9 / 39.2 / 2.8 % of the time (the anti-windup acts;
+    scenario 2's plant has 0.54 of the model's control effectiveness, 13.6 % on the old nominal plant)."""
     r = run(case, 100.0, 0.0, 30.0)
     assert lo < r.summary["saturated_fraction"]["yaw"] < hi
 
