@@ -305,7 +305,9 @@ def test_frozen_companion_stale_then_recovers(tmp_path):
     a longer freeze does not, and then the companion answers an old sample: refused as too old, see
     test_an_old_command_is_never_applied_as_fresh.)"""
     out = tmp_path / "run"
-    proc = _launch(out, 5.0)
+    # Only the default verdict (held attitude): quick.yaml's "answers-commands" check rightly fails when the
+    # 2 s freeze lands on a commanded step, which depends on the wall clock; this test is about the loop.
+    proc = _launch(out, 5.0, "criteria.checks=[]")
     _wait_first_flush(out, proc)
     pid = _pids(out)["companion"]
     stop_wall = time.time()
