@@ -256,3 +256,18 @@ def test_the_paper_pid_completes_scenario_3_and_fails_it_after_the_fault():
     broken = [e["first_broken_s"] for e in s["criteria"] if e["outcome"] == FAILED]
     assert broken and min(broken) >= 10.0
     assert entry(s, "default.sustained_error.roll")["outcome"] == FAILED  # tens of degrees, held
+
+
+SCENARIO_FILES = sorted(p for folder in ("paper", "faults", "uncertainty", "noise", "long", "examples")
+                        for p in (REPO / "scenarios" / folder).glob("*.yaml"))
+
+
+@pytest.mark.parametrize("path", SCENARIO_FILES, ids=[f"{p.parent.name}/{p.stem}" for p in SCENARIO_FILES])
+def test_every_scenario_runs_to_a_verdict_that_names_when_each_failure_began(path):
+    """Each shipped scenario, with the paper PID: a verdict, consistent with its criteria, every failed
+    criterion with the time it broke (no outcome is pinned here: that is the table in the report)."""
+    s = run_scenario(path, controller="pid", transport="inprocess").summary
+    failed = [e for e in s["criteria"] if e["outcome"] == FAILED]
+    assert s["verdict"] == (FAILED if failed else PASSED) and s["passed"] is (not failed)
+    assert all(e["first_broken_s"] is not None for e in failed), failed
+    assert s["verdict_reason"] and {e["outcome"] for e in s["criteria"]} <= {PASSED, FAILED, NOT_APPLICABLE}
