@@ -20,6 +20,7 @@ from sitl.catalog import entries, init_set
 from sitl.errors import ScenarioError
 from sitl.scenario import parse_override
 
+from . import exits
 from .api import run_scenario
 from .companion import add_parser as add_companion
 from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii
@@ -31,7 +32,7 @@ from .sweep import add_parser as add_sweep
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = exits.OK, exits.FAILED, exits.BAD_INPUT
 
 
 class Progress:

@@ -69,6 +69,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, w
 from mavlink_bridge.wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
 from mavlink_bridge.events import emit
 from mavlink_bridge.signing import add_key_argument, load_key
+from . import exits
 from .signals import StopSignals, die_with_parent
 from sitl.errors import ScenarioError
 from sitl.runner import build_control_stack, load_spec, resolve_spec
@@ -127,15 +128,15 @@ class CompanionExit(enum.Enum):
 
 
 EXIT_CODES = {
-    CompanionExit.POWEROFF: 0,
-    CompanionExit.TERMINATED: 0,
-    CompanionExit.INTERRUPTED: 130,
-    CompanionExit.CONTROLLER_FAULT: 1,
-    CompanionExit.VEHICLE_LOST: 4,
-    CompanionExit.NO_HEARTBEAT: 3,
-    CompanionExit.CRASHED: 1,
+    CompanionExit.POWEROFF: exits.OK,
+    CompanionExit.TERMINATED: exits.OK,
+    CompanionExit.INTERRUPTED: exits.SIGINT,
+    CompanionExit.CONTROLLER_FAULT: exits.FAILED,
+    CompanionExit.VEHICLE_LOST: exits.PEER_LOST,
+    CompanionExit.NO_HEARTBEAT: exits.NO_PEER,
+    CompanionExit.CRASHED: exits.FAILED,
 }
-EXIT_BAD_INPUT = 2
+EXIT_BAD_INPUT = exits.BAD_INPUT
 
 
 class CompanionError(RuntimeError):

@@ -139,7 +139,6 @@ arguments, URL, port in use), 3 no peer heartbeat within ``wait_peer_s``, 130 SI
 from __future__ import annotations
 
 import argparse
-import enum
 import json
 import math
 import os
@@ -159,6 +158,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, w
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
+from . import exits
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
@@ -175,14 +175,13 @@ from mavlink_bridge.wire import (
 
 from sitl.errors import ScenarioError
 from sitl.scenario import parse_override
-from sitl.runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
 from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
     "ServerOptions",
     "ServerResult",
-    "ServerStatus",
     "ServerError",
     "NoPeerError",
     "StaleState",
@@ -217,7 +216,7 @@ _DATAGRAM_MAX_BYTES = 65000  # frames due at one step go out in one datagram bel
 # command's time_usec could no longer say which one it answers.
 MAX_ATTITUDE_RATE_HZ = 1000.0
 
-EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_SIGINT = 0, 1, 2, 3, 130
+EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_SIGINT = exits.OK, exits.FAILED, exits.BAD_INPUT, exits.NO_PEER, exits.SIGINT
 
 # MAVLink common-dialect constants (values from the MAVLink spec; spelled out to keep the hot loop free
 # of module look-ups).
@@ -240,14 +239,6 @@ _SUMMARY_INTERVAL_S = 1.0  # ... and between the running summary's rewrites, tlo
 _LINK_RECORD_FOLD = 1 << 14  # emulated link: at a flush, fold a direction's per-message record this long
 _HEARTBEAT_INTERVAL_S = 1.0
 _MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
-
-
-class ServerStatus(enum.Enum):
-    """How a served run ended; the value is a sentence for people."""
-
-    COMPLETED = "completed: ran to the end of the scenario"
-    DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
-    STOPPED = "stopped: a signal ended the run early; the logs cover the steps run"
 
 
 class ServerError(RuntimeError):
@@ -333,7 +324,7 @@ class ServerResult:
     still be there then; without ``out_dir`` it is the rows kept in memory.
     """
 
-    status: ServerStatus
+    status: ExitStatus
     message: str
     summary: dict[str, Any]
     columns: tuple[str, ...]
@@ -346,9 +337,9 @@ class ServerResult:
 
     @property
     def exit_code(self) -> int:
-        if self.status is ServerStatus.DIVERGED:
+        if self.status is ExitStatus.DIVERGED:
             return EXIT_DIVERGED
-        if self.status is ServerStatus.STOPPED and self.signal == signal.SIGINT:
+        if self.status is ExitStatus.STOPPED and self.signal == signal.SIGINT:
             return EXIT_SIGINT
         return EXIT_OK
 
@@ -570,7 +561,7 @@ class _Server:
         self.want_usec = -1
         self.step_k = 0
         # Outcome.
-        self.status = ServerStatus.COMPLETED
+        self.status = ExitStatus.COMPLETED
         self.message = ""
         self.signal: int | None = None
         self.hold = CommandHold(options.policy, self.rate_hz, self.hover_rpm, self.rpm_lo)  # the stale policy
@@ -776,8 +767,8 @@ class _Server:
                 if self.signal is None:
                     self._loop()
                 status = self.status
-                if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
-                    status = ServerStatus.STOPPED
+                if status is ExitStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
+                    status = ExitStatus.STOPPED
                 return self._finish(status)
             except NoPeerError:
                 raise
@@ -960,7 +951,7 @@ class _Server:
             self.steps_done = k + 1
             x = plant.state
             if not within_limits(*x, limit):
-                self.status = ServerStatus.DIVERGED
+                self.status = ExitStatus.DIVERGED
                 t_end = (k + 1) * period
                 self.message = f"diverged at t={t_end:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
                 logs.event(t_end, "diverged", {"roll": x.roll, "pitch": x.pitch})
@@ -1142,7 +1133,7 @@ class _Server:
             self.progress(self.steps_done * self.period_s, self.steps_done)
 
     def _finish(
-        self, status: ServerStatus | None, no_peer: str | None = None, error: str | None = None
+        self, status: ExitStatus | None, no_peer: str | None = None, error: str | None = None
     ) -> ServerResult:
         """End-of-run messages, final heartbeats, files; the result (``status`` None: failed run)."""
         t_end = self.steps_done * self.period_s
@@ -1150,7 +1141,7 @@ class _Server:
             self.status = status
             if not self.message:
                 self.message = status.value
-                if status is ServerStatus.STOPPED and self.signal is not None:
+                if status is ExitStatus.STOPPED and self.signal is not None:
                     self.message = f"stopped by {signal.Signals(self.signal).name} after {self.steps_done} steps"
             label = status.name.lower()
         else:

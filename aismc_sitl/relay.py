@@ -65,6 +65,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
+from . import exits
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
 from sitl.catalog import is_path_text, resolve_scenario
@@ -115,8 +116,9 @@ class RelayExit(enum.Enum):
         return EXIT_CODES[self]
 
 
-EXIT_CODES = {RelayExit.DURATION: 0, RelayExit.TERMINATED: 0, RelayExit.INTERRUPTED: 130, RelayExit.CRASHED: 1}
-EXIT_BAD_INPUT = 2
+EXIT_CODES = {RelayExit.DURATION: exits.OK, RelayExit.TERMINATED: exits.OK, RelayExit.INTERRUPTED: exits.SIGINT,
+              RelayExit.CRASHED: exits.FAILED}
+EXIT_BAD_INPUT = exits.BAD_INPUT
 
 
 class RelayError(ValueError):
