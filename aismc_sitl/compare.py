@@ -9,24 +9,24 @@ from __future__ import annotations
 import csv
 import json
 from pathlib import Path
-from typing import Any, Callable, Iterable, Sequence
+from typing import Any, Callable, Iterable, Mapping, Sequence
 
 from controller.types import AXES
-
+from sitl.catalog import resolve_scenario
 from sitl.runner import RunResult
+from sitl.scenario import load_scenario
 
 from .api import run_scenario
 from .plots import have_matplotlib, plot_scenario
-from sitl.scenario import load_scenario
 
 __all__ = ["compare", "scenario_files", "format_table_ii", "format_details", "DEFAULT_CONTROLLERS"]
 
-DEFAULT_CONTROLLERS = ("aismc", "aismc:robust", "pid", "smc")
+DEFAULT_CONTROLLERS = ("aismc", "aismc:robust", "pid", "px4", "smc", "smc_bl", "stsmc")  # the paper's and the baselines
 
 
 def scenario_files(path: str | Path) -> list[Path]:
-    """A scenario file, or every ``*.yaml`` in a directory (sorted)."""
-    p = Path(path)
+    """A scenario file, or every ``*.yaml`` in a directory (sorted); a ``str`` may be a built-in name."""
+    p = resolve_scenario(path)
     if p.is_dir():
         files = sorted(p.glob("*.yaml"))
         if not files:
@@ -42,15 +42,16 @@ def compare(
     transport: str = "mavlink",
     plots: bool = True,
     on_run: Callable[[str, str], Callable[[float], None] | None] | None = None,
+    overrides: Mapping[str, Any] | None = None,
     **transport_options: Any,
 ) -> list[RunResult]:
     """Run every scenario with every controller (``NAME`` or ``NAME:PRESET``); see the module docstring.
 
-    Every scenario file is validated before the first run starts. ``on_run(scenario, controller)`` may
-    return a progress callback for that run.
+    Every scenario file is validated, with ``overrides`` (dotted paths, as ``run --set``) applied to each,
+    before the first run starts. ``on_run(scenario, controller)`` may return a progress callback for that run.
     """
     files = scenario_files(scenarios) if isinstance(scenarios, (str, Path)) else [Path(s) for s in scenarios]
-    specs = [load_scenario(f) for f in files]  # validate everything first
+    specs = [load_scenario(f, overrides) for f in files]  # validate everything first
     results: list[RunResult] = []
     for spec in specs:
         for ctrl in controllers:
@@ -80,6 +81,8 @@ def _row(r: RunResult) -> dict[str, Any]:
         row[f"chatter_rms_hf_{axis}"] = a["chattering"]["rms_hf"]
         row[f"chatter_tv_per_s_{axis}"] = a["chattering"]["tv_per_s"]
     row["passed"] = s.get("passed", "")
+    row["verdict"] = s.get("verdict", "")
+    row["verdict_reason"] = s.get("verdict_reason", "")
     return row
 
 
@@ -122,7 +125,7 @@ def format_details(results: Sequence[RunResult]) -> str:
     """Tracking error and chattering per run: RMS error (mrad), max error (mrad), HF RMS of u (mN m)."""
     lines = [
         "Tracking and chattering: RMS error / max |error| in mrad, chattering = RMS of u above ~10 Hz in mN m",
-        f"{'scenario':34}{'controller':14}{'status':11}"
+        f"{'scenario':34}{'controller':14}{'status':11}{'verdict':9}"
         + "".join(f"{'rms_' + a:>10}" for a in AXES)
         + "".join(f"{'max_' + a:>10}" for a in AXES)
         + "".join(f"{'chat_' + a:>11}" for a in AXES),
@@ -131,7 +134,7 @@ def format_details(results: Sequence[RunResult]) -> str:
         s = r.summary
         ax = s["axes"]
         lines.append(
-            f"{s['scenario'][:33]:34}{s['controller']:14}{s['status']:11}"
+            f"{s['scenario'][:33]:34}{s['controller']:14}{s['status']:11}{s.get('verdict', ''):9}"
             + "".join(f"{1e3 * ax[a]['rms_error']:>10.2f}" for a in AXES)
             + "".join(f"{1e3 * ax[a]['max_abs_error']:>10.2f}" for a in AXES)
             + "".join(f"{1e3 * ax[a]['chattering']['rms_hf']:>11.3f}" for a in AXES)

@@ -15,7 +15,8 @@ Out (:func:`run_sweep`, in ``OUT``):
 * ``sweep.csv``: one row per point (:func:`csv_columns`): the axis values, controller, seed, ``status``
   (``completed``, ``diverged``, ``crashed``, ``timeout``) and ``reason``; per axis ``rms_error``,
   ``max_abs_error`` (rad), ``rms_u`` and ``chatter_rms_hf`` (N m); ``mean_rms_error`` (rad, mean over the
-  three axes), ``diverged``, ``passed``, ``wall_time_s``; and what replays the point: ``scenario``
+  three axes), ``diverged``, ``passed``, ``verdict`` (``passed`` or ``failed``, :func:`sitl.verdict.judge`,
+  the same rules as ``aismc-sitl run``) and ``verdict_reason``, ``wall_time_s``; and what replays the point: ``scenario``
   (absolute path), ``overrides`` (JSON, applied in this order), ``transport`` and ``replay``, the exact
   ``aismc-sitl run`` command line that reproduces the point's ``timeseries.csv`` byte for byte (in-process,
   or MAVLink in lockstep).
@@ -75,7 +76,9 @@ from controller.types import AXES
 
 from sitl.errors import ScenarioError
 from sitl.runner import ExitStatus
+from sitl.catalog import resolve_scenario
 from sitl.scenario import load_scenario, load_yaml, parse_override
+from sitl.verdict import FAILED
 
 from .api import run_scenario
 from .children import fork_is_safe
@@ -271,7 +274,7 @@ def expand(spec: SweepSpec, out_dir: str | Path | None = None) -> list[Point]:
     a point whose overrides are invalid is recorded ``crashed`` when it runs.
     """
 
-    scenario = str(Path(spec.scenario).resolve())
+    scenario = str(resolve_scenario(os.fspath(spec.scenario)).resolve())  # a built-in name: its file
     base = load_scenario(scenario, spec.base_overrides() or None)
     timeout = spec.point_timeout_s or max(DEFAULT_TIMEOUT_MIN_S, DEFAULT_TIMEOUT_PER_SIM_S * base.duration_s)
     combos = list(itertools.product(spec.controllers, *(v for _, v in spec.axes), spec.seeds))
@@ -374,6 +377,9 @@ def _metrics(summary: Mapping[str, Any] | None) -> dict[str, Any]:
     )
     row["diverged"] = None if summary is None else bool(summary.get("diverged"))
     row["passed"] = None if summary is None else summary.get("passed")
+    # The run's verdict by the rules of sitl.verdict (a diverged run fails them too); empty with no result.
+    row["verdict"] = None if summary is None else summary.get("verdict")
+    row["verdict_reason"] = None if summary is None else summary.get("verdict_reason")
     return row
 
 
@@ -1305,8 +1311,10 @@ def cmd_sweep(args: Any) -> int:
     result = run_sweep(spec, out, workers=workers, scheduler=scheduler,
                        progress=None if args.quiet else SweepProgress(), plots=not args.no_plots)
     c = result.counts
+    failed = sum(r.get("verdict") == FAILED for r in result.rows)
     print(f"sweep: {c['completed']} completed, {c['diverged']} diverged, {c['crashed']} crashed, "
-          f"{c['timeout']} timed out in {_fmt_duration(result.wall_time_s)}")
+          f"{c['timeout']} timed out in {_fmt_duration(result.wall_time_s)}; "
+          f"verdict: {failed} of {c['completed'] + c['diverged']} finished points failed their criteria")
     print(f"wrote {result.csv_path} and {result.json_path}")
     if result.plots:
         print(f"heatmaps: {', '.join(p.name for p in result.plots)}")

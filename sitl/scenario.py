@@ -11,9 +11,11 @@ Every bad input raises :class:`sitl.errors.ScenarioError` whose one-line message
 field path inside it (``faults[0].rotor``, ``reference.roll[1].bandwidth_rad_s``,
 ``controller.gains.K``) and what was expected. OS errors and YAML syntax errors are wrapped too.
 
-Relative paths (``vehicle: ../vehicles/x.yaml``) are resolved against the scenario file's folder.
-Defaults are the :mod:`sitl.spec` dataclass defaults; the loader adds only one of its own, the
-vehicle (:func:`default_vehicle_path`), because :class:`ScenarioSpec` has no default vehicle.
+Relative paths (``vehicle: ../vehicles/x.yaml``, ``gains_dir: ../gains``) are resolved against the
+scenario file's folder; ``vehicle: paper-quad`` names a built-in vehicle, and a scenario argument may be
+a built-in name (``paper/scenario1-nominal``): :mod:`sitl.catalog` tells names from paths and holds the
+built-in data. Defaults are the :mod:`sitl.spec` dataclass defaults; the loader adds only one of its own,
+the vehicle (:func:`default_vehicle_path`), because :class:`ScenarioSpec` has no default vehicle.
 
 Adding a top-level section (say ``mavlink``) takes a field on :class:`ScenarioSpec` and one entry in
 :data:`SCENARIO_KEYS` built from the schema nodes below (:class:`Record`, :class:`Number`, ...);
@@ -30,6 +32,7 @@ import copy
 import dataclasses
 import difflib
 import functools
+import math
 import os
 import re
 from dataclasses import dataclass, field
@@ -53,21 +56,31 @@ from mavlink_bridge.link_spec import (
     Outage,
 )
 
+from .catalog import gains_dir as _builtin_gains_dir, is_path_text, resolve_scenario, resolve_vehicle
+from .catalog import default_vehicle_path as _builtin_vehicle_path
 from .errors import ScenarioError
 from .spec import (
     CLOCK_MODES,
     AxisDisturbance,
+    ChatteringCriterion,
     ControllerSpec,
     CriteriaSpec,
+    DefaultVerdictSpec,
     DisturbanceSpec,
+    EstimateCriterion,
     GustSpec,
     LossOfEffectiveness,
     ReferenceSpec,
+    SaturationCriterion,
     ScenarioSpec,
     SensorNoiseSpec,
+    SettlingCriterion,
     StuckRotor,
+    TrackingCriterion,
     UncertaintySpec,
+    WindowSpec,
 )
+from .verdict import anchor_time, holding_tilt_rad, window_bounds
 from .vehicle import VehicleParams, finite_number as _finite, vehicle_from_mapping
 
 __all__ = [
@@ -93,17 +106,14 @@ __all__ = [
     "Nullable",
 ]
 
-_REPO_ROOT = Path(__file__).resolve().parents[1]
-
-
 def default_gains_dir() -> Path:
-    """``<repo>/scenarios/gains``: where ``<controller>.yaml`` gains files live."""
-    return _REPO_ROOT / "scenarios" / "gains"
+    """The built-in gains folder (:func:`sitl.catalog.gains_dir`): ``<controller>.yaml`` files."""
+    return _builtin_gains_dir()
 
 
 def default_vehicle_path() -> Path:
-    """``<repo>/scenarios/vehicles/paper-quad.yaml``: the vehicle of a scenario that names none."""
-    return _REPO_ROOT / "scenarios" / "vehicles" / "paper-quad.yaml"
+    """The built-in vehicle of a scenario that names none (:func:`sitl.catalog.default_vehicle_path`)."""
+    return _builtin_vehicle_path()
 
 
 # --------------------------------------------------------------------------------------------------
@@ -612,7 +622,7 @@ _SIGNAL_TERM = Tagged({name: _signal_record(cls) for name, cls in SIGNALS.items(
 
 
 class _VehicleNode(Node):
-    """A path to a vehicle file (relative to the scenario's folder) or an inline mapping of it."""
+    """A vehicle file (a path relative to the scenario's folder, or a built-in name) or an inline mapping."""
 
     def _load(self, file: Path, ctx: _Context) -> VehicleParams:
         name = _display(file)
@@ -620,11 +630,16 @@ class _VehicleNode(Node):
 
     def build(self, value: Any, path: str, ctx: _Context) -> VehicleParams:
         if isinstance(value, str):
-            file = Path(os.path.normpath(ctx.base_dir / value))
             try:
+                if is_path_text(value):
+                    file = Path(os.path.normpath(ctx.base_dir / value))
+                else:  # a built-in name, or a file there named without a suffix
+                    file = Path(os.path.normpath(resolve_vehicle(value, ctx.base_dir)))
                 found = file.is_file()
             except OSError as exc:  # e.g. ENAMETOOLONG (is_file swallows only "not found" errors)
                 raise ScenarioError(ctx.source, path, f"cannot use this vehicle file path: {exc.strerror or exc}") from None
+            except ScenarioError as exc:
+                raise ScenarioError(ctx.source, path, f"vehicle {value!r}: {exc.problem}") from None
             if not found:
                 raise ScenarioError(
                     ctx.source,
@@ -653,6 +668,32 @@ class _VehicleNode(Node):
         return f"the vehicle is {where}: override `vehicle` as a whole, or write it inline"
 
 
+class _GainsDirNode(Node):
+    """``gains_dir``: the folder of the ``<controller>.yaml`` gains files, relative to the scenario's folder.
+
+    Absent: the loader's ``gains_dir`` argument, else the built-in gains (the field is then None). Built
+    before ``controller``, which reads it, and kept on the spec so that ``--controller`` reads it too.
+    """
+
+    def build(self, value: Any, path: str, ctx: _Context) -> str:
+        if not isinstance(value, str) or not value.strip():
+            raise ScenarioError(ctx.source, path, f"expected a folder path, got {_got(value)}")
+        folder = Path(os.path.normpath(ctx.base_dir / os.path.expanduser(value)))
+        try:
+            found = folder.is_dir()
+        except OSError as exc:
+            raise ScenarioError(ctx.source, path, f"cannot use this folder path: {exc.strerror or exc}") from None
+        if not found:
+            raise ScenarioError(
+                ctx.source, path, f"gains folder {_display(folder)} not found (paths are relative to the scenario's folder)"
+            )
+        ctx.gains_dir = folder
+        return str(folder.resolve())
+
+    def absent(self, path: str, ctx: _Context) -> Any:
+        return _OMIT if ctx.gains_dir == default_gains_dir() else str(Path(ctx.gains_dir).resolve())
+
+
 class _RotorSpeed(Number):
     """A rotor speed (rpm) within the limits of the scenario's vehicle."""
 
@@ -673,9 +714,21 @@ _ROTOR = Integer(ge=1, le=4)
 _FAULT = Tagged(
     {
         "loss_of_effectiveness": Record(
-            LossOfEffectiveness, {"rotor": _ROTOR, "t_s": Number(ge=0.0), "loss": Number(ge=0.0, le=1.0)}
+            LossOfEffectiveness,
+            {
+                "rotor": _ROTOR,
+                "t_s": Number(ge=0.0),
+                "loss": Number(ge=0.0, le=1.0),
+                "thrust_loss": Number(ge=0.0, le=1.0),
+                "drag_loss": Number(ge=0.0, le=1.0),
+                "ramp_s": Number(ge=0.0),
+                "end_s": Number(ge=0.0),
+            },
         ),
-        "stuck": Record(StuckRotor, {"rotor": _ROTOR, "t_s": Number(ge=0.0), "speed_rpm": _RotorSpeed(ge=0.0)}),
+        "stuck": Record(
+            StuckRotor,
+            {"rotor": _ROTOR, "t_s": Number(ge=0.0), "speed_rpm": _RotorSpeed(ge=0.0), "end_s": Number(ge=0.0)},
+        ),
     },
     what="fault type",
 )
@@ -745,15 +798,136 @@ class _ControllerNode(Record):
         )
 
 
-def _axis_bounds() -> Record:
+def _axis_bounds(item: Number = Number(gt=0.0)) -> Record:
     # Built even when absent so that the field is a FrozenDict (hashable), not the dataclass's dict().
     return Record(
         lambda **bounds: FrozenDict(bounds),
-        {axis: Number(gt=0.0) for axis in AXES},
+        {axis: item for axis in AXES},
         required=(),
         what="axis",
         build_when_absent=True,
     )
+
+
+# --------------------------------------------------------------------------------------------------
+# The criteria section: the default verdict, whole-run bounds and the checks (see sitl.verdict)
+
+
+class _Anchor(Node):
+    """A window boundary: a time >= 0 (s) or a named moment (checked against the scenario afterwards)."""
+
+    def build(self, value: Any, path: str, ctx: _Context) -> float | str:
+        if isinstance(value, str):
+            return value
+        return Number(ge=0.0).build(value, path, ctx)
+
+
+class _Ranges(Node):
+    """``{column: [lo, hi]}``: a closed interval per logged column."""
+
+    def build(self, value: Any, path: str, ctx: _Context) -> FrozenDict:
+        if not isinstance(value, Mapping) or not value:
+            raise ScenarioError(ctx.source, path, f"expected a mapping {{column: [lo, hi]}}, got {_got(value)}")
+        out = {}
+        for key, pair in value.items():
+            sub = _join(path, key)
+            if not isinstance(key, str) or not key:
+                raise ScenarioError(ctx.source, sub, "expected a column name")
+            if not isinstance(pair, (list, tuple)) or len(pair) != 2:
+                raise ScenarioError(ctx.source, sub, f"expected [lo, hi], got {_got(pair)}")
+            lo, hi = (Number().build(v, _join(sub, i), ctx) for i, v in enumerate(pair))
+            if lo > hi:
+                raise ScenarioError(ctx.source, sub, f"expected lo <= hi, got [{_fmt(lo)}, {_fmt(hi)}]")
+            out[key] = (lo, hi)
+        return FrozenDict(out)
+
+    def child(self, key: Any, raw: Any) -> Node | None:
+        return Anything() if isinstance(key, str) else None
+
+
+_WINDOW = Record(
+    WindowSpec,
+    {"start": _Anchor(), "end": _Anchor(), "skip_s": Number(ge=0.0), "last_s": Number(gt=0.0),
+     "first_s": Number(gt=0.0)},
+    build_when_absent=True,
+)
+_CHECK = Tagged(
+    {
+        "tracking": Record(TrackingCriterion, {
+            "name": Text(), "window": _WINDOW, "max_rms_error_rad": _axis_bounds(), "max_abs_error_rad": _axis_bounds(),
+        }),
+        "settling": Record(SettlingCriterion, {
+            "name": Text(), "window": _WINDOW, "band_rad": _axis_bounds(), "within_s": Number(gt=0.0),
+        }),
+        "chattering": Record(ChatteringCriterion, {
+            "name": Text(), "window": _WINDOW, "max_rms_hf_nm": _axis_bounds(), "max_tv_per_s_nm": _axis_bounds(),
+        }),
+        "saturation": Record(SaturationCriterion, {
+            "name": Text(), "window": _WINDOW, "max_fraction": _axis_bounds(Number(ge=0.0, le=1.0)),
+        }),
+        "estimates": Record(EstimateCriterion, {
+            "name": Text(), "window": _WINDOW, "controller": Text(tuple(CONTROLLER_NAMES), what="controller"),
+            "ranges": _Ranges(),
+        }),
+    },
+    what="criterion type",
+)
+_DEFAULT_VERDICT = Record(
+    DefaultVerdictSpec,
+    {
+        "settle_s": Number(ge=0.0),
+        "peak_error_rad": Number(gt=0.0),
+        "sustained_error_rad": Number(gt=0.0),
+        "sustained_window_s": Number(gt=0.0),
+        "max_tilt_rad": Number(gt=0.0, le=math.pi / 2),
+    },
+)
+_CRITERIA = Record(
+    CriteriaSpec,
+    {
+        "max_rms_error_rad": _axis_bounds(),
+        "max_abs_error_rad": _axis_bounds(),
+        "must_not_diverge": Boolean(),
+        "default": _DEFAULT_VERDICT,
+        "checks": ListOf(_CHECK),
+        "loosened_because": Text(),
+    },
+    build_when_absent=True,
+)
+
+
+def _check_criteria(spec: ScenarioSpec) -> None:
+    """The checks that need the whole scenario: windows name moments it has and are not empty; a default
+    loosened (a larger number, ``must_not_diverge: false``) says why in ``criteria.loosened_because``."""
+    crit = spec.criteria
+    for i, check in enumerate(crit.checks):
+        path = f"criteria.checks[{i}].window"
+        try:
+            for key in ("start", "end"):
+                where = f"{path}.{key}"
+                anchor_time(spec, getattr(check.window, key))
+            where = path
+            window_bounds(spec, check.window)
+        except ValueError as exc:
+            raise ScenarioError(spec.source, where, str(exc)) from None
+    if crit.loosened_because.strip():
+        return
+    base = DefaultVerdictSpec()
+    for f in dataclasses.fields(DefaultVerdictSpec):
+        value, limit = getattr(crit.default, f.name), getattr(base, f.name)
+        if f.name == "max_tilt_rad":
+            limit = holding_tilt_rad(spec.vehicle)
+        if value is not None and value > limit * (1.0 + 1e-12):
+            raise ScenarioError(
+                spec.source, f"criteria.default.{f.name}",
+                f"{_fmt(value)} is looser than the default verdict's {_fmt(limit)}; "
+                "say why in criteria.loosened_because, or tighten it",
+            )
+    if not crit.must_not_diverge:
+        raise ScenarioError(
+            spec.source, "criteria.must_not_diverge",
+            "false loosens the default verdict; say why in criteria.loosened_because",
+        )
 
 
 # --------------------------------------------------------------------------------------------------
@@ -984,6 +1158,7 @@ class _ScenarioNode(Record):
                 f"expected at most {MAX_PHYSICS_STEPS:.0e} physics steps (duration_s / physics_dt_s), "
                 f"got {physics_steps:.3g}",
             )
+        _check_criteria(spec)
         return spec
 
 
@@ -998,6 +1173,7 @@ SCENARIO_KEYS: dict[str, Node] = {
     "name": Text(nonempty=True),
     "description": Text(),
     "vehicle": _VehicleNode(),
+    "gains_dir": _GainsDirNode(),  # before ``controller``, which reads it
     "duration_s": Number(gt=0.0),
     "physics_dt_s": Number(gt=0.0),
     "control_rate_hz": Number(gt=0.0),
@@ -1021,11 +1197,7 @@ SCENARIO_KEYS: dict[str, Node] = {
     ),
     "controller": _ControllerNode(),
     "link": _LinkNode(),
-    "criteria": Record(
-        CriteriaSpec,
-        {"max_rms_error_rad": _axis_bounds(), "max_abs_error_rad": _axis_bounds(), "must_not_diverge": Boolean()},
-        build_when_absent=True,
-    ),
+    "criteria": _CRITERIA,
 }
 
 
@@ -1282,9 +1454,13 @@ def load_scenario(
 ) -> ScenarioSpec:
     """Read and validate the scenario file ``path``; see :func:`scenario_from_mapping` for ``overrides``.
 
-    Raises :class:`ScenarioError` (never ``FileNotFoundError`` or ``yaml.YAMLError``) for a missing or
-    unreadable file, malformed YAML, or any invalid value.
+    ``path`` given as a ``str`` may also be a built-in scenario's name (``paper/scenario1-nominal``; the
+    rules are in :mod:`sitl.catalog`). Raises :class:`ScenarioError` (never ``FileNotFoundError`` or
+    ``yaml.YAMLError``) for a missing or unreadable file, malformed YAML, or any invalid value.
     """
     source = os.fspath(path)
-    data = load_yaml(path, source)
-    return scenario_from_mapping(data, source, Path(path).parent, overrides, gains_dir=gains_dir)
+    file = resolve_scenario(path)
+    if file.is_dir():
+        raise ScenarioError(source, "", "is a directory, expected a YAML file (compare runs every scenario in a directory or set)")
+    data = load_yaml(file, source)
+    return scenario_from_mapping(data, source, file.parent, overrides, gains_dir=gains_dir)
