@@ -29,6 +29,7 @@ import numpy as np
 import yaml
 
 from sitl.batch import UnsupportedLink
+from sitl.batch.metrics import VERDICT_RULES
 from sitl.core import STALE_POLICIES, CommandPolicy
 from sitl.errors import ScenarioError
 from sitl.montecarlo import (
@@ -81,7 +82,7 @@ def write_study(result: StudyResult, out_dir: Path, plots: bool = True, exemplar
         "scenario": os.fspath(s.scenario), "n": s.n, "seed": s.seed, "controllers": list(s.controllers),
         "vary": {k: str(v) for k, v in s.vary.items()}, "set": dict(s.fixed),
         "policy": s.policy.__dict__, "wall_time_s": result.wall_s,
-        "engine": "batched (sitl.batch)", "results": result.summary,
+        "engine": "batched (sitl.batch)", "verdict_rules": VERDICT_RULES, "results": result.summary,
     }
     path = out_dir / "summary.json"
     path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
@@ -240,6 +241,7 @@ def cmd_montecarlo(args: argparse.Namespace) -> int:
             p50 = s["percentiles"][TRACKING_METRIC]["p50"]
             print(f"  {controller:14} failure probability {s['failure_probability']:.4f} (95 % CI {lo:.4f}-{hi:.4f}), "
                   f"median worst-axis RMS error {p50:.5f} rad" if p50 is not None else f"  {controller}: no finite error")
+        print(f"  verdict: {VERDICT_RULES}")
         print(f"  wrote {out / 'samples.csv'} and {out / 'summary.json'}")
     return EXIT_OK
 

@@ -126,7 +126,7 @@ def test_replayed_rows_reproduce_their_metrics_with_the_scalar_engine(tmp_path: 
     capsys.readouterr()
     for row in rows[:2] + rows[-1:]:
         argv = shlex.split(row["replay"])[1:] + ["--out", str(tmp_path / "replay"), "--json", "--quiet"]
-        assert main(argv) == 0
+        assert main(argv) in (0, 1)  # 1: the scalar run's (default) verdict failed; the metrics are compared
         scalar = json.loads(capsys.readouterr().out)
         for axis in ("roll", "pitch", "yaw"):
             assert float(row[f"rms_error_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_error"], rel=1e-6, abs=1e-12)
@@ -155,7 +155,7 @@ def test_replayed_rows_with_a_link_reproduce_their_metrics(tmp_path: Path, capsy
     capsys.readouterr()
     for row in rows:
         argv = shlex.split(row["replay"])[1:] + ["--out", str(tmp_path / "replay"), "--json", "--quiet"]
-        assert main(argv) == 0
+        assert main(argv) in (0, 1)  # 1: the scalar run's (default) verdict failed; the metrics are compared
         scalar = json.loads(capsys.readouterr().out)
         for axis in ("roll", "pitch", "yaw"):
             assert float(row[f"rms_error_{axis}"]) == pytest.approx(scalar["axes"][axis]["rms_error"], rel=1e-9)
@@ -163,8 +163,15 @@ def test_replayed_rows_with_a_link_reproduce_their_metrics(tmp_path: Path, capsy
 
 
 def test_the_committed_robustness_study_runs(tmp_path: Path) -> None:
-    """scenarios/studies/robustness.yaml (the study of docs/robustness.md) is valid, here with 2 short samples."""
-    assert main(["montecarlo", "--study", str(ROOT / "scenarios" / "studies" / "robustness.yaml"), "-n", "2",
+    """docs/robustness-study.yaml (the study of docs/robustness.md) is valid, here with 2 short samples."""
+    assert main(["montecarlo", "--study", str(ROOT / "docs" / "robustness-study.yaml"), "-n", "2",
                  "--set", "duration_s=0.5", "--out", str(tmp_path), "--no-plots", "--quiet"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert len(summary["results"]) == 7 and summary["n"] == 2
+
+
+def test_the_summary_names_the_verdict_rules(tmp_path: Path) -> None:
+    assert main(["montecarlo", str(S2), "-n", "1", "--set", "duration_s=0.5", "--out", str(tmp_path), "--no-plots",
+                 "--quiet"]) == 0
+    rules = json.loads((tmp_path / "summary.json").read_text())["verdict_rules"]
+    assert "must_not_diverge" in rules and "not applied by the batched engine" in rules

@@ -35,7 +35,7 @@ from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, ExitStatus, reference_sig
 from ..spec import ScenarioSpec
 from .controllers import make_batch_controller
 from .link import STATE_CODES, BatchLink
-from .metrics import MetricAccumulator, verdict
+from .metrics import VERDICT_RULES, MetricAccumulator, verdict
 from .mixer import BatchMixer
 from .plant import BatchPlant
 from .sensor import BatchSensor
@@ -62,6 +62,7 @@ class BatchResult:
     wall_s: float = 0.0
     vehicle_steps: int = 0  # steps run times vehicles (the steps of the longest run)
     loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
+    verdict_rules: str = VERDICT_RULES  # what ``passed`` applied
 
     @property
     def diverged(self) -> np.ndarray:

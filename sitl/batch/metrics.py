@@ -21,7 +21,7 @@ from controller.types import AXES
 
 from ..metrics import CHATTER_WINDOW_S
 
-__all__ = ["MetricAccumulator", "verdict", "wrap_error", "METRIC_NAMES"]
+__all__ = ["MetricAccumulator", "verdict", "wrap_error", "METRIC_NAMES", "VERDICT_RULES"]
 
 METRIC_NAMES = ("rms_u", "rms_error", "max_abs_error", "rms_hf", "tv_per_s", "saturated_fraction")
 
@@ -136,8 +136,15 @@ class MetricAccumulator:
                 "saturated_fraction": sat}
 
 
+#: What the batched engine's verdict applies (said in every study summary): the scenario's divergence rule and
+#: whole-run bounds. Not yet: the default verdict and the windowed ``checks`` of :mod:`sitl.verdict`.
+VERDICT_RULES = ("must_not_diverge and the whole-run bounds criteria.max_rms_error_rad / max_abs_error_rad; "
+                 "not applied by the batched engine yet: the default verdict and criteria.checks of sitl.verdict")
+
+
 def verdict(criteria: Sequence[Any], diverged: np.ndarray, metrics: dict[str, np.ndarray]) -> np.ndarray:
-    """Pass (True) or fail per vehicle by its scenario's :class:`~sitl.spec.CriteriaSpec` (None: no criteria)."""
+    """Pass (True) or fail per vehicle by its scenario's :class:`~sitl.spec.CriteriaSpec` (None: no criteria):
+    :data:`VERDICT_RULES` (every result and study summary says which rules it applied)."""
     n = len(criteria)
     passed = np.ones(n, dtype=bool)
     for i, c in enumerate(criteria):

@@ -1,4 +1,4 @@
-scenario: ../paper/scenario1-nominal.yaml
+scenario: ../scenarios/paper/scenario1-nominal.yaml
 controllers: [aismc, "aismc:robust", pid, smc, smc_bl, stsmc, px4]
 n: 10000
 seed: 2026
