@@ -20,7 +20,7 @@ from sitl.catalog import entries, init_set
 from sitl.errors import ScenarioError
 from sitl.scenario import parse_override
 
-from . import exits
+import aismc_sitl.exits as exits
 from .api import run_scenario
 from .companion import add_parser as add_companion
 from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii

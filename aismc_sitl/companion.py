@@ -69,7 +69,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, w
 from mavlink_bridge.wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
 from mavlink_bridge.events import emit
 from mavlink_bridge.signing import add_key_argument, load_key
-from . import exits
+import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
 from sitl.errors import ScenarioError
 from sitl.runner import build_control_stack, load_spec, resolve_spec

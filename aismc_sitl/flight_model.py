@@ -158,7 +158,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, w
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
-from . import exits
+import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (

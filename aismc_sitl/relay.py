@@ -65,7 +65,7 @@ from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
-from . import exits
+import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, enable, load_key
 from sitl.catalog import is_path_text, resolve_scenario
