@@ -20,6 +20,7 @@ from sitl.catalog import entries, init_set
 from sitl.errors import ScenarioError
 from sitl.scenario import parse_override
 
+import aismc_sitl.exits as exits
 from .api import run_scenario
 from .companion import add_parser as add_companion
 from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii
@@ -28,10 +29,11 @@ from .launcher import ChildFailed, recover
 from .plots import have_matplotlib
 from .relay import add_parser as add_relay
 from .sweep import add_parser as add_sweep
+from .montecarlo_cli import add_parser as add_montecarlo
 
 __all__ = ["main"]
 
-EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = 0, 1, 2
+EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = exits.OK, exits.FAILED, exits.BAD_INPUT
 
 
 class Progress:
@@ -128,12 +130,11 @@ def cmd_run(args: argparse.Namespace) -> int:
         for axis, a in s["axes"].items():
             print(f"  {axis:5}  rms_error {a['rms_error']:.5f} rad  max {a['max_abs_error']:.5f} rad  "
                   f"rms_u {a['rms_u']:.4f} N m  chattering {a['chattering']['rms_hf']:.5f} N m")
-        if "passed" in s:
-            print(f"  criteria: {'passed' if s['passed'] else 'FAILED'}")
+        print(f"  verdict: {s['verdict'].upper()}: {s['verdict_reason']}")
         print(f"  wrote {out / 'timeseries.csv'} and {out / 'summary.json'}")
     if args.json:
         print(json.dumps(s, indent=2))
-    return EXIT_OK if (not result.diverged and s.get("passed", True)) else EXIT_FAILED
+    return EXIT_OK if (not result.diverged and s["passed"]) else EXIT_FAILED
 
 
 def cmd_compare(args: argparse.Namespace) -> int:
@@ -189,6 +190,7 @@ def cmd_merge(args: argparse.Namespace) -> int:
     s = result.summary
     print(f"{s['scenario']} / {s['controller']}: {s['status']}: {s['message']}")
     print(f"  {len(result.data['t'])} steps; failure: {s.get('failure')}")
+    print(f"  verdict: {s['verdict'].upper()}: {s['verdict_reason']}")
     print(f"  wrote {Path(args.out_dir) / 'timeseries.csv'} and {Path(args.out_dir) / 'summary.json'}")
     return EXIT_OK
 
@@ -245,6 +247,7 @@ def build_parser() -> argparse.ArgumentParser:
     add_companion(sub)
     add_relay(sub)
     add_sweep(sub)
+    add_montecarlo(sub)
     return parser
 
 
