@@ -21,7 +21,6 @@ import csv
 import json
 import math
 import os
-import sys
 from pathlib import Path
 from typing import Any, Mapping
 

@@ -253,7 +253,7 @@ def build_specs(study: StudySpec, index: np.ndarray, controller: str | None) -> 
         data = load_yaml(path, os.fspath(path))
         ctrl = controller_spec(*_name_preset(controller)) if controller is not None and not per_controller else None
         specs = []
-        for row, i in enumerate(index.tolist()):
+        for row, _i in enumerate(index.tolist()):
             overrides = dict(study.fixed)
             overrides.update({k: v[row] for k, v in values.items()})
             if per_controller:

@@ -64,7 +64,7 @@ def test_gusts_a_stuck_rotor_and_rotor_lag_follow_the_scalar_plant() -> None:
     lag = dataclasses.replace(base.vehicle, motor_time_constant_s=0.02)
     lagged = [dataclasses.replace(s, vehicle=lag) for s in specs]
     batch = run_batch(specs, series=True)
-    for i, spec in enumerate(lagged):
+    for _i, spec in enumerate(lagged):
         ref = run_inprocess(spec)
         s = run_batch([spec], series=True).series_of(0)
         for col in ("roll", "pitch", "yaw", "w1", "w3"):

@@ -36,7 +36,6 @@ a serial line (``baud``), ``per_message`` entries, ``duplicate_p`` and ``reorder
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass
 from typing import Sequence
 
 import numpy as np
