@@ -75,6 +75,14 @@ _FIELDS = {
 _OPTIONAL = {"gravity", "motor_time_constant"}
 
 
+def _key_path(prefix: str, key: Any) -> str:
+    """``prefix`` (``""`` or ``"vehicle."``) and a key as the scenario loader writes paths: ``vehicle.mass``,
+    ``vehicle[0]`` for an integer key, ``vehicle.''`` for an empty one."""
+    if isinstance(key, int) and not isinstance(key, bool):
+        return f"{prefix.rstrip('.')}[{key}]" if prefix else f"[{key}]"
+    return f"{prefix}{key if key != '' else repr('')}"
+
+
 def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehicleParams:
     """Build :class:`VehicleParams` from the parsed vehicle YAML, checking every unit and value.
 
@@ -86,8 +94,7 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
     kwargs: dict[str, Any] = {}
     for key in data:
         if key not in _FIELDS:
-            shown = key if key != "" else "''"  # an empty key must still show in the path
-            raise ScenarioError(source, f"{prefix}{shown}", f"unknown vehicle parameter; expected one of {sorted(_FIELDS)}")
+            raise ScenarioError(source, _key_path(prefix, key), f"unknown vehicle parameter; expected one of {sorted(_FIELDS)}")
     for key, (field, unit, nullable) in _FIELDS.items():
         path = f"{prefix}{key}"
         if key not in data:
