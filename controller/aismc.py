@@ -118,6 +118,13 @@ class _Axis:
     )
 
     def __init__(self, g: AISMCGains, i: int, inertia: float, wrap: bool):
+        self.inertia = inertia
+        self.wrap = wrap
+        self.configure(g, i)
+        self.reset()
+
+    def configure(self, g: AISMCGains, i: int) -> None:
+        """Take the gains of axis ``i`` from ``g``; the states (integrals, estimates) are kept."""
         self.l1, self.l2, self.c, self.K = g.lambda1[i], g.lambda2[i], g.c[i], g.K[i]
         self.a = self.l1 + self.c
         # Constant products of the law, formed once (the same products, so the same bits, as inline):
@@ -125,7 +132,6 @@ class _Axis:
         self.beta_e = self.c * self.l2
         self.gamma3_a = g.gamma[3] * self.a  # Theta{3,4}_hat_dot = gamma{3,4} a |sigma|
         self.gamma4_a = g.gamma[4] * self.a
-        self.inertia = inertia
         self.eps = g.boundary_layer[i]
         self.dz = g.adaptation_dead_zone[i]
         self.gamma = g.gamma
@@ -134,10 +140,9 @@ class _Axis:
         self.leak = g.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
-        self.wrap = wrap
         self.model_accel = g.accel_estimate == "model"
         self.accel_wc = 2.0 * math.pi * g.accel_filter_hz
-        self.reset()
+        self._exp_dt = 0.0  # the cached exp(-a dt) products depend on a: recomputed at the next step
 
     def reset(self) -> None:
         self.u = 0.0  # integrated torque, N m
@@ -304,6 +309,13 @@ class AISMC:
             for name in ("sigma", "s", "theta0", "theta1", "theta2", "theta3", "theta4")
         )
         self.reset()
+
+    def set_gains(self, gains: AISMCGains) -> None:
+        """Use ``gains`` from the next update on (live tuning); the states and estimates carry over."""
+        self.gains = gains
+        self._max_dt = gains.max_dt_s
+        for i, ax in enumerate(self._axes):
+            ax.configure(gains, i)
 
     def reset(self) -> None:
         for ax in self._axes:

@@ -50,6 +50,10 @@ class PID:
         self.gains = gains
         self.reset()
 
+    def set_gains(self, gains: PIDGains) -> None:
+        """Use ``gains`` from the next update on (live tuning); the integral carries over."""
+        self.gains = gains
+
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]  # rad s
         self._e_prev = [0.0, 0.0, 0.0]

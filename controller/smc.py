@@ -51,6 +51,10 @@ class SMC:
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self.reset()
 
+    def set_gains(self, gains: SMCGains) -> None:
+        """Use ``gains`` from the next update on (live tuning)."""
+        self.gains = gains
+
     def reset(self) -> None:
         self._t_prev: float | None = None
         self._last = ZERO_TORQUE

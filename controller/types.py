@@ -14,7 +14,7 @@ control step, and tuple construction is several times cheaper than a frozen data
 
 from __future__ import annotations
 
-from typing import NamedTuple, Protocol, runtime_checkable
+from typing import Any, NamedTuple, Protocol, runtime_checkable
 
 __all__ = [
     "Attitude",
@@ -93,6 +93,10 @@ class AttitudeController(Protocol):
 
     def reset(self) -> None:
         """Return every internal state (integrators, adaptive estimates, filters) to its initial value."""
+
+    def set_gains(self, gains: Any) -> None:
+        """Use ``gains`` (the controller's gains dataclass) from the next update on, keeping every state:
+        live tuning at a sample boundary."""
 
     def update(self, t_s: float, meas: Attitude, ref: AttitudeReference) -> Torque:
         """Compute the torque command (N m) from the attitude measured at time ``t_s`` (s)."""

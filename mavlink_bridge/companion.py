@@ -65,6 +65,7 @@ from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
 from .endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
+from .client_side import CompanionClients  # issue 13: parameters (gains), commands, internals, tlog clock
 from .wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
 from .events import emit
 from .signing import add_key_argument, load_key
@@ -106,6 +107,7 @@ _NEW, _DUPLICATE, _LATE = 0, 1, 2
 _MSG_HEARTBEAT = _ML.MAVLINK_MSG_ID_HEARTBEAT
 _MSG_ATTITUDE = _ML.MAVLINK_MSG_ID_ATTITUDE
 _MSG_SET_ATTITUDE_TARGET = _ML.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
+_CLIENT_IDS = CompanionClients.MESSAGE_IDS  # issue 13: what mavlink_bridge.client_side answers
 
 
 class CompanionExit(enum.Enum):
@@ -176,6 +178,8 @@ class CompanionOptions:
     exit_on_poweroff: bool = True  # the vehicle's MAV_STATE_POWEROFF heartbeat ends the run cleanly
     command_filter_bandwidth_rad_s: float = 4.0  # smoothing of live SET_ATTITUDE_TARGET setpoints
     live_reference: bool = False  # start in live mode: the reference is only SET_ATTITUDE_TARGET
+    internals: str = "array"  # issue 13: controller internals as DEBUG_FLOAT_ARRAY ("array") or NAMED_VALUE_FLOAT
+    internals_rate_hz: float = 0.0  # ... at this rate of sample time (0: off)
     verbose: bool = False  # per-second loop statistics on stderr
     out_dir: Path | None = None  # companion.csv, companion_summary.json, companion.tlog
     cpu: int | None = None  # pin this process to one CPU at start (Linux)
@@ -191,6 +195,7 @@ class CompanionOptions:
             _check_positive(name, getattr(self, name))
         if self.cpu is not None:
             _check_int("cpu", self.cpu, 0, 4095)
+        CompanionClients.check_options(self.internals, self.internals_rate_hz)  # issue 13
         if self.out_dir is not None and not isinstance(self.out_dir, Path):
             object.__setattr__(self, "out_dir", Path(self.out_dir))
 
@@ -368,6 +373,7 @@ class _Companion:
         self._window_max = 0.0
         if options.live_reference:
             self._enter_live(None, "--live-reference")
+        self.clients = CompanionClients(spec, options, stack.controller, self.tel_keys, _log)  # issue 13
 
     # -- reference ---------------------------------------------------------------------------------
     @property
@@ -500,6 +506,7 @@ class _Companion:
                 "command_filter_bandwidth_rad_s": o.command_filter_bandwidth_rad_s,
             },
             "link": st.as_dict(),
+            **self.clients.summary(),  # issue 13: gains (the run's gains record), clients, internals, events
             "sources": {f"{k[0]}/{k[1]}": t.as_dict() for k, t in sorted(self.trackers.items())},
             "other_heartbeats": sorted(f"{k[0]}/{k[1]}" for k in self.other_heartbeats),
             "endpoint": dict(endpoint.stats) if endpoint is not None else {},
@@ -543,6 +550,10 @@ class _Companion:
         mono = time.monotonic
         perf = time.perf_counter
         isfinite = math.isfinite
+        clients = self.clients  # issue 13: parameter sets pending, internals schedule, the tlog's vehicle clock
+        pending_sets = clients.pending_sets
+        internals = clients.internals
+        vclock = clients.clock
 
         now = mono()
         heard_deadline = now + o.heartbeat_timeout_s
@@ -653,6 +664,8 @@ class _Companion:
                     continue
                 if mid == _MSG_SET_ATTITUDE_TARGET:
                     self._on_setpoint(msg, key)
+                elif mid in _CLIENT_IDS:  # issue 13: parameters, commands, the vehicle's SYSTEM_TIME
+                    clients.on_message(msg, key == vehicle_key, ep)
 
             if not ready_done and self.heard:
                 ready_done = True
@@ -664,8 +677,11 @@ class _Companion:
                     pending = best
                     continue
                 pending = None
-                t0 = perf()
                 tms = best.time_boot_ms
+                vclock.sample_us = tms * 1000  # issue 13: the tlog's time base is the vehicle's clock
+                if pending_sets:  # issue 13: parameter sets (gains) take effect at this sample boundary
+                    clients.commit(tms / 1000.0, ep)
+                t0 = perf()
                 t, meas = attitude_from_fields(
                     tms, best.roll, best.pitch, best.yaw, best.rollspeed, best.pitchspeed, best.yawspeed
                 )
@@ -697,6 +713,8 @@ class _Companion:
                 if rows_append is not None:
                     rows_append(row_format % (t, ref[0][0], ref[1][0], ref[2][0], tq[0], tq[1], tq[2],
                                               sat[0] * 1.0, sat[1] * 1.0, sat[2] * 1.0, *telemetry_values(), *rpm))
+                if t >= internals.next_t:  # issue 13: controller internals at the user's rate
+                    clients.send_internals(t, telemetry_values(), tq, ep)
                 self.compute_sum_s += dt
                 if dt > self.compute_max_s:
                     self.compute_max_s = dt
@@ -755,6 +773,7 @@ def run_companion(
         files = {"csv": out_dir / CSV_NAME, "summary": out_dir / SUMMARY_NAME, "tlog": out_dir / TLOG_NAME}
     comp = _Companion(spec, options, build_control_stack(spec))
     ep = Endpoint(options.url, options.system_id, options.component_id, tlog_path=files.get("tlog"),
+                  clock_us=comp.clients.clock,  # issue 13: the vehicle's clock, as telemetry.tlog
                   bookkeeping=False,  # LinkStats and the seq trackers are the companion's own counters
                   signing_key=options.signing_key)
     ep.start()
@@ -814,6 +833,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
     p.add_argument("--command-filter-bandwidth", type=float, default=4.0, metavar="RAD_S",
                    help="bandwidth of the filter that smooths live setpoints, rad/s")
     p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
+    CompanionClients.add_arguments(p)  # issue 13: --internals, --internals-rate
     p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")
     p.add_argument("--cpu", type=int, help="pin the process to this CPU (Linux)")
     add_key_argument(p, "sign what we send, refuse unsigned, wrongly signed and replayed frames")
@@ -866,6 +886,7 @@ def cmd_companion(args: argparse.Namespace) -> int:
             command_filter_bandwidth_rad_s=args.command_filter_bandwidth, live_reference=args.live_reference,
             verbose=args.verbose, out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
             signing_key=load_key(args.signing_key_file),
+            internals=args.internals, internals_rate_hz=args.internals_rate,  # issue 13
         )
         warn_if_exposed(_PROG, options.url, options.signing_key is not None)
     except (ScenarioError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:  # SigningError too

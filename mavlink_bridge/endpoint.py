@@ -512,6 +512,19 @@ class Endpoint:
         if self._tlog is not None:
             self._tlog.write(_STAMP.pack(self.clock_us()) + buf)
 
+    def forward(self, msg: Any) -> None:
+        """Send a received message on as it came (its sender's ids, sequence number and signature): what
+        a router does. Logged to the tlog and counted as ``forwarded``."""
+        buf = msg.get_msgbuf()
+        try:
+            self._write(bytes(buf))
+        except OSError as exc:
+            self.stats[f"send_error_{exc.errno}"] += 1
+            return
+        self.stats["forwarded"] += 1
+        if self._tlog is not None:
+            self._tlog.write(_STAMP.pack(self.clock_us()) + bytes(buf))
+
     def send_many(self, msgs: list[Any]) -> None:
         """Pack ``msgs`` and send them with one write: over UDP, one datagram holding every frame.
 

@@ -155,10 +155,15 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from mavlink_bridge.commander import CommanderPolicy
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
 from mavlink_bridge.relay import link_to_dict
+from mavlink_bridge.services import ComponentServices
+from mavlink_bridge.vehicle_status import (
+    autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
+)
 from mavlink_bridge.signals import die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
@@ -175,6 +180,7 @@ from mavlink_bridge.wire import (
 )
 
 from .errors import ScenarioError
+from .live_settings import LiveSettings
 from .runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
 from .spec import CLOCK_MODES, ScenarioSpec
 
@@ -223,8 +229,6 @@ EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_SIGINT = 0, 1, 2, 3, 
 # of module look-ups).
 _MAV_TYPE_QUADROTOR = 2
 _MAV_AUTOPILOT_GENERIC = 0
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
-_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _MAV_STATE_STANDBY = 3
 _MAV_STATE_ACTIVE = 4
 _MAV_STATE_POWEROFF = 7
@@ -261,6 +265,8 @@ class ServerStatus(enum.Enum):
     COMPLETED = "completed: ran to the end of the scenario"
     DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
     STOPPED = "stopped: a signal ended the run early; the logs cover the steps run"
+    # issue 13: a run nobody commanded is not a result (every command refused, or none sent)
+    UNCOMMANDED = "uncommanded: no rotor command was accepted; the vehicle flew on the stale-command policy alone"
 
 
 class ServerError(RuntimeError):
@@ -294,14 +300,9 @@ class ServerOptions:
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
-    allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
+    # commanders (system, component); None: the first MAV_TYPE_ONBOARD_CONTROLLER heard (mavlink_bridge.commander)
+    allow: tuple[tuple[int, int], ...] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
-
-    def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
-        """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
-        if self.allow is not None:
-            return frozenset(self.allow)
-        return frozenset() if peer is None else frozenset({(peer["system"], peer["component"])})
 
 
 class _CsvColumns(Mapping):
@@ -354,7 +355,7 @@ class ServerResult:
 
     @property
     def exit_code(self) -> int:
-        if self.status is ServerStatus.DIVERGED:
+        if self.status is ServerStatus.DIVERGED or self.status is ServerStatus.UNCOMMANDED:
             return EXIT_DIVERGED
         if self.status is ServerStatus.STOPPED and self.signal == signal.SIGINT:
             return EXIT_SIGINT
@@ -557,7 +558,18 @@ class _Server:
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
             bookkeeping=False, signing_key=options.signing_key,
         )
-        self.commanders = options.commanders(None)  # fixed at the first peer HEARTBEAT without an allow-list
+        # issue 13: who commands (mavlink_bridge.commander), the settings a GCS may change (sitl.live_settings),
+        # and the client services: parameters, commands, routing behind a router (mavlink_bridge.services).
+        self.policy = CommanderPolicy(options.allow)
+        self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
+                                 options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
+        self.services = ComponentServices(
+            options.system_id, options.component_id, self.live.params(), route=True,
+            messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
+        )
+        self._src = (0, 0)  # the sender of the command being validated
+        self._motors_fresh = False  # a fresh command is in effect (SYS_STATUS motor-output health)
+        self.answer_sample = -1  # newest sample a commander's command answered (accepted or not): lockstep resume
         # The logged rows not yet written to vehicle.csv (every row without out_dir), and the finite cmd_age_s
         # of those written, in step order (8 bytes a step instead of a whole row of 24 floats).
         self.rows = array("d")
@@ -627,21 +639,26 @@ class _Server:
                     self._accept_command(m, m.time_usec == self.want_usec)
             elif mid == _MSG_HEARTBEAT:
                 self.peer_heartbeats += 1
-                if self.peer is None:
-                    self.peer = {"system": m.get_srcSystem(), "component": m.get_srcComponent(), "type": m.type}
-                    self.commanders = self.o.commanders(self.peer)
+                # issue 13: a GCS never becomes the commander by being heard first (mavlink_bridge.commander);
+                # ``peer`` is the commander once heard, else the first peer
+                src = (m.get_srcSystem(), m.get_srcComponent())
+                self.services.heard(*src, m.type)
+                if self.policy.heard(*src, m.type) or self.peer is None:
+                    self.peer = {"system": src[0], "component": src[1], "type": m.type}
             else:
                 name = m.get_type()
                 self.other_messages[name] = self.other_messages.get(name, 0) + 1
+                self._serve_client(m)  # issue 13: parameters, commands, routing (mavlink_bridge.services)
 
     def _accept_command(self, m: Any, current: bool) -> None:
         """Validate a SET_ACTUATOR_CONTROL_TARGET as it reaches the vehicle; if valid it becomes the newest
         command (applied by the step loop). ``current``: it answers the sample being waited for (lockstep)."""
         self.cmd_received += 1
         h = m._header
-        if (h.srcSystem, h.srcComponent) not in self.commanders:
+        self._src = (h.srcSystem, h.srcComponent)  # issue 13: named in the first refusal's stderr line
+        if (h.srcSystem, h.srcComponent) not in self.policy.commanders:
             self._refuse("not_allowed", f"from {h.srcSystem}/{h.srcComponent}, not a commander "
-                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commanders)) or 'none yet'})")
+                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.policy.commanders)) or 'none yet'})")
             return
         comp = m.target_component
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0):
@@ -657,10 +674,12 @@ class _Server:
             return
         usec = m.time_usec
         j = self.step_k if current else self._sample_of(usec)
+        if j > self.answer_sample:
+            self.answer_sample = j  # issue 13: the commander is answering again, even if too old (lockstep resume)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and self.step_k * self.period_s - sample_t > self.o.max_command_age_s + 1e-9:
+        if not current and self.step_k * self.period_s - sample_t > self.live.max_command_age_s + 1e-9:
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
-                                    f"(max_command_age_s {self.o.max_command_age_s:g})")
+                                    f"(max_command_age_s {self.live.max_command_age_s:g})")
             return
         self.cmd_accepted += 1
         self.cmd_rpm = rpm
@@ -682,7 +701,7 @@ class _Server:
         comp = m.target_component
         h = m._header
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0) or (
-                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commanders:
+                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.policy.commanders:
             pass  # not for us, or not from a commander: refused on delivery, never ends the wait
         elif usec == self.want_usec:
             self.matched = True
@@ -706,6 +725,32 @@ class _Server:
         self.refused[reason] += 1
         if self.refused[reason] == 1:
             self.logs.event(self.step_k * self.period_s, "refused", {"reason": reason, "detail": detail, "first": True})
+        line = self.policy.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
+        if line is not None:
+            print(f"aismc-sitl sim: {line}", file=sys.stderr, flush=True)
+
+    # -- client services (issue 13; the logic is in mavlink_bridge.services, this only sends) ---------
+    def _serve_client(self, m: Any) -> None:
+        handled = self.services.handle(m)
+        ep = self.endpoint
+        for reply in handled.replies:
+            ep.send(reply)  # not through the emulated link: not part of the loop (like the handshake)
+        if handled.forward:
+            ep.forward(m)
+
+    def _commit_settings(self, t_s: float) -> tuple[int, StaleState, float]:
+        """Apply the parameter sets queued since the last step (at this step boundary); log each as an
+        event. Returns the step loop's (stale limit in steps, stale policy state, hover decay s)."""
+        replies, changes = self.services.commit()
+        for reply in replies:
+            self.endpoint.send(reply)
+        for c in changes:
+            self.logs.event(t_s, "param_set", c.as_dict())
+        live = self.live
+        return live.stale_limit_steps(), _POLICY_STATE[live.stale_policy], live.hover_decay_s
+
+    def _sys_status(self) -> Any:
+        return sys_status_message(self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values()))
 
     # -- sending ------------------------------------------------------------------------------------
     def _send(self, msg: Any, t_s: float | None) -> None:
@@ -728,11 +773,9 @@ class _Server:
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
-        base = _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if status == _MAV_STATE_ACTIVE:
-            base |= _MAV_MODE_FLAG_SAFETY_ARMED
+        base, custom = heartbeat_modes(status == _MAV_STATE_ACTIVE)  # issue 13: no custom-mode flag with mode 0
         ep = self.endpoint
-        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, 0, status), t_s)
+        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, custom, status), t_s)
         self._hb_wall_next = time.monotonic() + _HEARTBEAT_INTERVAL_S
 
     def _statustext(self, text: str, t_s: float | None = None) -> None:
@@ -743,21 +786,26 @@ class _Server:
         unix_s = time.time() if self.clock == "realtime" else self.epoch_s + t_s
         ep = self.endpoint
         self._send(ep.mav.system_time_encode(int(round(unix_s * 1e6)), sim_time_ms(t_s)), t_s)
+        self._send(self._sys_status(), t_s)  # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME
 
     # -- phases -------------------------------------------------------------------------------------
     def _wait_peer(self) -> None:
-        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives; NoPeerError after wait_peer_s."""
+        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives (lockstep: a commander's; issue 13,
+        a ground station's never starts lockstep); NoPeerError after wait_peer_s."""
         ep = self.endpoint
         deadline = time.monotonic() + self.o.wait_peer_s
         self._heartbeat(_MAV_STATE_STANDBY)
-        while self.peer is None:
+        lockstep = self.clock == "lockstep"
+        while not (self.policy.present if lockstep else self.peer is not None):
             if self.signal is not None:
                 return
             now = time.monotonic()
             if now >= deadline:
+                heard = f"; {self.policy.waiting_for()}" if lockstep else ""
                 raise NoPeerError(
-                    f"{self.o.url}: no HEARTBEAT from a peer within {self.o.wait_peer_s:g} s "
-                    f"({self.clock} needs the companion or client running; start it, or raise --wait-peer)"
+                    f"{self.o.url}: no HEARTBEAT from a {'commander' if lockstep else 'peer'} within "
+                    f"{self.o.wait_peer_s:g} s ({self.clock} needs the companion or client running; start it, "
+                    f"or raise --wait-peer){heard}"
                 )
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
@@ -810,6 +858,9 @@ class _Server:
             status = self.status
             if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
                 status = ServerStatus.STOPPED
+            if status is ServerStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
+                status = ServerStatus.UNCOMMANDED
+                self.message = self._uncommanded_message()
             return self._finish(status)
         except NoPeerError:
             raise
@@ -821,6 +872,12 @@ class _Server:
             _restore_signal_handlers(previous)
             self.endpoint.stop()
             self.logs.close()
+
+    def _uncommanded_message(self) -> str:
+        refused = ", ".join(f"{k} {v}" for k, v in self.refused.items() if v)
+        who = ", ".join(f"{s}:{c}" for s, c in sorted(self.policy.commanders)) or "none"
+        return (f"uncommanded: none of the {self.cmd_received} rotor commands received was accepted"
+                f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.policy.source})")
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         if self.signal is None:
@@ -892,6 +949,8 @@ class _Server:
         timeout_k = 0
 
         self.epoch_s = time.time()
+        if not realtime:  # issue 13: the start STATUSTEXT is stamped at step 0's time, not 0 (tlog time runs forward)
+            tclock.us = int(self.epoch_s * 1e6)
         self.wall_run_start = t0 = monotonic()
         cpu0 = time.process_time()
         next_flush = t0 + _FLUSH_INTERVAL_S
@@ -901,6 +960,8 @@ class _Server:
         for k in range(n_steps):
             t = k * period
             self.step_k = k
+            if self.services.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
+                stale_limit, policy_state, decay_s = self._commit_settings(t)
             if not realtime:
                 tclock.us = int((epoch_s + t) * 1e6)
             rpm_now = plant.rotor_rpm
@@ -964,10 +1025,10 @@ class _Server:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
                     handle(poll())
                     if (self.rx_new and self._sample_of(self.rx_usec) >= timeout_k) if link else (
-                            self.cmd_new and self.cmd_sample >= timeout_k):
+                            self.answer_sample >= timeout_k):  # issue 13: any commander answer since, even too old
                         free = False
                         self.lockstep_resumes += 1
-                        answered = self._sample_of(self.rx_usec) * period if link else self.cmd_time_s
+                        answered = self._sample_of(self.rx_usec) * period if link else self.answer_sample * period
                         logs.event(t, "lockstep_resumed", {"answered_t_s": answered})
                     else:
                         self.free_steps += 1
@@ -1076,6 +1137,7 @@ class _Server:
             tclock.us = int((self.epoch_s + self.steps_done * period) * 1e6)
 
     def _transition(self, t: float, old: StaleState, new: StaleState, arrival_k: int) -> None:
+        self._motors_fresh = new is StaleState.FRESH
         if new is StaleState.FRESH:
             self.logs.event(t, "fresh", {"from": old.name.lower(), "first": old is StaleState.WAITING})
         else:
@@ -1139,8 +1201,10 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
-            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commanders)],
-            "commanders_from": "allow-list" if self.o.allow is not None else "first peer heartbeat",
+            "commanders": [{"system": a, "component": b} for a, b in sorted(self.policy.commanders)],
+            "commanders_from": self.policy.source,
+            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.policy.heard_ids.items())},  # issue 13
+            "clients": self.services.summary(),  # issue 13: parameters, commands, forwarded messages
             "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,

@@ -283,8 +283,9 @@ def test_heartbeat_says_quadrotor_autopilot_standby_active_then_poweroff(session
     assert not hbs[0].base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED
     active = [h for h in hbs if h.system_status == ML.MAV_STATE_ACTIVE]
     assert len(active) >= 2  # 2 s of sim time at 1 Hz
-    armed = ML.MAV_MODE_FLAG_SAFETY_ARMED | ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert all(h.base_mode & armed == armed for h in active)
+    assert all(h.base_mode == ML.MAV_MODE_FLAG_SAFETY_ARMED and h.custom_mode == 0 for h in active)
+    # no custom-mode flag with custom mode 0: MAVProxy would name that ArduCopter's STABILIZE
+    assert not any(h.base_mode & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED for h in hbs)
     assert is_poweroff(hbs[-1])
     assert len(session.statustexts) >= 2  # start and end
 
@@ -432,7 +433,7 @@ def test_lockstep_without_peer_times_out_with_exit_3(procs, tmp_path):
     code, lines, err = finish(proc)
     assert code == 3
     assert time.monotonic() - t0 < TIMEOUT_S
-    assert "no HEARTBEAT from a peer within 0.5 s" in err
+    assert "no HEARTBEAT from a commander within 0.5 s" in err and "heard no HEARTBEAT" in err
     assert not any(e["event"] == "ready" for e in lines)
     assert summary_of(tmp_path)["status"] == "no_peer"
 
@@ -662,7 +663,8 @@ def test_options_are_checked_before_any_socket_opens():
 
 
 def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
-    """``wait_peer_s = 0`` in freerun: ready at once with no peer; rotors at hover (state waiting)."""
+    """``wait_peer_s = 0`` in freerun: ready at once with no peer; rotors at hover (state waiting). Nobody
+    commanded the vehicle, so the run is ``uncommanded`` (exit 1), not ``completed``."""
     from sitl.mavlink_server import ServerOptions, StaleState, serve
     from sitl.runner import resolve_spec
 
@@ -673,7 +675,8 @@ def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
         opts = ServerOptions(f"udpout:127.0.0.1:{sink.getsockname()[1]}", clock="freerun", wait_peer_s=0.0,
                              attitude_rate_hz=500.0, out_dir=tmp_path)
         result = serve(spec, opts, ready=infos.append)
-    assert infos[0]["peer"] is None and result.exit_code == 0
+    assert infos[0]["peer"] is None and result.exit_code == 1
+    assert result.summary["status"] == "uncommanded" and "none of the 0 rotor commands" in result.message
     assert result.summary["steps"] == 500
     assert np.all(result.data["stale_state"] == StaleState.WAITING)
     assert np.all(result.data["w1"] == spec.vehicle.hover_rpm)
