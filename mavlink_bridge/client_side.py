@@ -39,6 +39,7 @@ class CompanionClients:
     MESSAGE_IDS = frozenset({
         _ml.MAVLINK_MSG_ID_PARAM_REQUEST_LIST, _ml.MAVLINK_MSG_ID_PARAM_REQUEST_READ, _ml.MAVLINK_MSG_ID_PARAM_SET,
         _ml.MAVLINK_MSG_ID_COMMAND_LONG, _ml.MAVLINK_MSG_ID_COMMAND_INT, _MSG_SYSTEM_TIME,
+        _ml.MAVLINK_MSG_ID_FILE_TRANSFER_PROTOCOL,
     })
 
     def __init__(self, spec: Any, options: Any, controller: Any, telemetry_keys: Sequence[str],

@@ -1,7 +1,8 @@
 """The MAVLink command protocol for one component: COMMAND_LONG / COMMAND_INT in, COMMAND_ACK out.
 
 Contract (https://mavlink.io/en/services/command.html), no sockets and no clock. A command addressed to
-our system and to our component or to every component (0) is answered with one COMMAND_ACK
+our system (or every system, 0: DroneKit sends its requests so) and to our component (or every
+component, 0) is answered with one COMMAND_ACK
 (``target_system``/``target_component`` = the sender):
 
 * ``MAV_CMD_REQUEST_MESSAGE`` (512, ``param1`` = message id) and the older
@@ -56,8 +57,8 @@ class CommandHandler:
         message is not a command for us."""
         if msg.get_msgId() not in MESSAGE_IDS:
             return []
-        comp = msg.target_component
-        if msg.target_system != self.system_id or (comp != self.component_id and comp != 0):
+        comp, system = msg.target_component, msg.target_system
+        if (system != self.system_id and system != 0) or (comp != self.component_id and comp != 0):
             return []
         cmd = msg.command
         self.by_command[cmd] = self.by_command.get(cmd, 0) + 1

@@ -2,7 +2,8 @@
 
 Contract (https://mavlink.io/en/services/parameter.html), no sockets and no clock:
 
-* ``PARAM_REQUEST_LIST`` addressed to our system and to our component or to every component (0): one
+* ``PARAM_REQUEST_LIST`` addressed to our system (or to every system, 0) and to our component (or to
+  every component, 0; the same for every request below): one
   PARAM_VALUE per parameter, in index order, each with ``param_count`` and ``param_index``.
 * ``PARAM_REQUEST_READ``: by ``param_index`` (0..count-1), or by ``param_id`` when the index is -1; an
   unknown name or index gets no reply (as PX4 and ArduPilot do).
@@ -89,8 +90,8 @@ class ParamTable:
         return {p.name: p.value for p in self.params}
 
     def _for_us(self, msg: Any) -> bool:
-        comp = msg.target_component
-        return msg.target_system == self.system_id and (comp == self.component_id or comp == 0)
+        comp, system = msg.target_component, msg.target_system
+        return (system == self.system_id or system == 0) and (comp == self.component_id or comp == 0)
 
     def param_value(self, i: int) -> Any:
         p = self.params[i]

@@ -1,4 +1,4 @@
-"""The MAVLink services a component offers clients besides its loop: parameters, commands, routing.
+"""The MAVLink services a component offers clients besides its loop: parameters, commands, FTP (a NAK), routing.
 
 One :class:`ComponentServices` per process (the flight model's component 1, the companion's 191). The
 process hands it every received message that is not part of its loop (:meth:`handle`) and sends what it
@@ -13,6 +13,8 @@ from typing import Any, Callable, Mapping, Sequence
 
 from .commands import MESSAGE_IDS as _COMMAND_IDS
 from .commands import CommandHandler
+from .ftp import MESSAGE_ID as _FTP_ID
+from .ftp import ftp_reply
 from .params import MESSAGE_IDS as _PARAM_IDS
 from .params import Param, ParamChange, ParamTable
 from .routing import SharedLinkRouter
@@ -52,6 +54,9 @@ class ComponentServices:
             out.replies = self.params.handle(msg)
         elif mid in _COMMAND_IDS:
             out.replies = self.commands.handle(msg)
+        elif mid == _FTP_ID:
+            reply = ftp_reply(msg, self.params.system_id, self.params.component_id)
+            out.replies = [] if reply is None else [reply]
         if self.router is not None:
             out.forward = self.router.route(msg)
         return out

@@ -426,6 +426,10 @@ def merge_logs(spec: ScenarioSpec, out: Path, **extra: Any) -> RunResult:
     summary_data = {k: v for k, v in data.items() if k in columns}
     summary = build_summary(spec, _fill_for_metrics(summary_data), status, message, transport="mavlink", **extra)
     summary["link"] = {"vehicle": vsum, "companion": csum}
+    if status is ExitStatus.UNCOMMANDED:  # issue 13: whatever the criteria say, nobody flew it
+        summary["passed"] = False
+    if csum and csum.get("gains") is not None:  # issue 13: the run's gains record (live tuning included)
+        summary["gains"] = csum["gains"]
     if rsum is not None:
         summary["link"]["relay"] = rsum
     summary["link_observed"] = link_observed(vsum, rsum)
@@ -601,12 +605,14 @@ def _fill_for_metrics(data: dict[str, np.ndarray]) -> dict[str, np.ndarray]:
 
 
 def _status_from(vsum: dict | None) -> ExitStatus:
-    """The flight model's ``status`` (completed | diverged | stopped | no_peer | error) as an ExitStatus."""
+    """The flight model's ``status`` (completed | diverged | uncommanded | stopped | no_peer | error) as an ExitStatus."""
     status = str((vsum or {}).get("status", "")).lower()
     if status == "completed":
         return ExitStatus.COMPLETED
     if status == "diverged":
         return ExitStatus.DIVERGED
+    if status == "uncommanded":  # issue 13: every command refused: never a pass
+        return ExitStatus.UNCOMMANDED
     return ExitStatus.STOPPED  # stopped by a signal, never started, failed, or no summary at all
 
 

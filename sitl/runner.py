@@ -59,6 +59,7 @@ class ExitStatus(enum.Enum):
     DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
     CONTROLLER_FAULT = "stopped: the controller returned a non-finite torque"
     STOPPED = "stopped: the run ended early (interrupted, or a process of the MAVLink loop failed)"
+    UNCOMMANDED = "uncommanded: the flight model accepted no rotor command (every one refused, or none sent)"
 
 
 def derived_seeds(seed: int) -> tuple[int, ...]:
