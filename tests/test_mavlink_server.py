@@ -752,3 +752,136 @@ def test_written_rows_and_the_link_record_leave_memory_and_the_logs_stay_the_sam
     for name in often.columns:
         np.testing.assert_array_equal(mem.data[name], once.data[name], err_msg=name)
     assert mem.summary["commands"] == once.summary["commands"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Issue 13: commanders, lockstep start and resume, client services, the tlog's time
+
+
+def _gcs_heartbeat(client: Client, system: int = 255, component: int = 190) -> None:
+    """A ground station's HEARTBEAT on the client's link (as through a router: two components, one link)."""
+    mav = client.mav
+    ids = mav.srcSystem, mav.srcComponent
+    mav.srcSystem, mav.srcComponent = system, component
+    try:
+        mav.heartbeat_send(ML.MAV_TYPE_GCS, ML.MAV_AUTOPILOT_INVALID, 0, 0, ML.MAV_STATE_ACTIVE)
+    finally:
+        mav.srcSystem, mav.srcComponent = ids
+
+
+def test_a_ground_station_heard_first_neither_starts_lockstep_nor_commands(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "lockstep", "--set", "duration_s=2", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    end = time.monotonic() + 0.8
+    while time.monotonic() < end:  # only the GCS for 0.8 s: the vehicle keeps waiting (STANDBY, no sample)
+        _gcs_heartbeat(client)
+        msg = client.conn.recv_match(blocking=True, timeout=0.1)
+        assert msg is None or msg.get_type() != "ATTITUDE"
+        assert msg is None or msg.get_type() != "HEARTBEAT" or msg.system_status == ML.MAV_STATE_STANDBY
+    seen = serve_until_poweroff(client, lambda k: True)
+    code, lines, err = finish(proc)
+    assert code == 0, err
+    assert len(seen) == 200
+    assert lines[0]["peer"] == {"system": 1, "component": 191, "type": ML.MAV_TYPE_ONBOARD_CONTROLLER}
+    s = summary_of(tmp_path)
+    assert s["commanders"] == [{"system": 1, "component": 191}]
+    assert s["commanders_from"] == "first onboard controller heartbeat"
+    assert s["heard"]["255:190"] == ML.MAV_TYPE_GCS
+    assert s["commands"]["accepted"] == 200 and s["lockstep"]["timeouts"] == 0
+
+
+def test_every_command_refused_is_an_uncommanded_run_said_once_on_stderr(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "realtime", "--set", "duration_s=1", "--allow", "1:99", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    seen = serve_until_poweroff(client, lambda k: True)
+    code, lines, err = finish(proc)
+    assert len(seen) == 100
+    assert code == 1 and lines[-1]["status"] == "uncommanded"
+    s = summary_of(tmp_path)
+    assert s["status"] == "uncommanded" and s["commands"]["accepted"] == 0
+    assert s["commands"]["refused"]["not_allowed"] == s["commands"]["received"] > 0
+    assert "refused: not_allowed" in s["message"]
+    said = [line for line in err.splitlines() if "refusing rotor commands" in line]
+    assert len(said) == 1 and "from 1:191" in said[0] and "not_allowed" in said[0] and "1:99" in said[0]
+
+
+def test_lockstep_resumes_when_the_returning_answers_are_too_old(procs, tmp_path):
+    """After a timeout the vehicle free-runs far ahead, so the commander's next answers are refused as too
+    old; they still prove it is back, and lockstep resumes (a late companion is not refused forever)."""
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "lockstep", "--lockstep-timeout", "0.2", "--max-command-age", "0.03",
+                     "--set", "duration_s=20", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    client.hello()
+    seen = 0
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and not is_poweroff(msg := client.recv()):
+        if msg.get_type() != "ATTITUDE":
+            continue
+        seen += 1
+        if 50 <= seen - 1 < 55:  # silent for five samples: one timeout, and the vehicle free-runs ...
+            continue
+        if seen - 1 == 55:
+            time.sleep(0.05)  # ... far ahead while we are away: every answer from the backlog is too old
+        client.command(msg.time_boot_ms * 1000, [0.55] * 4)
+    code, _, err = finish(proc, timeout=60.0)
+    assert code == 0, err
+    s = summary_of(tmp_path)
+    assert s["commands"]["refused"]["too_old"] > 0
+    assert s["lockstep"]["timeouts"] >= 1 and s["lockstep"]["resumes"] == s["lockstep"]["timeouts"]
+    assert s["lockstep"]["free_steps"] < 1500  # lockstep again, not free-running to the end
+
+
+def test_lockstep_tlog_time_runs_forward_from_the_first_entry(session):
+    log = mavutil.mavlink_connection(str(session.out / "telemetry.tlog"), dialect="common")
+    stamps, first = [], None
+    while (msg := log.recv_match()) is not None:
+        stamps.append(msg._timestamp)
+        first = first or msg
+    assert len(stamps) > 400
+    assert stamps[0] > 1e9  # a Unix time, not 1970
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_a_client_reads_and_sets_parameters_and_asks_for_autopilot_version(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "realtime", "--set", "duration_s=2", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port, 255, 190)
+    procs.append(client)
+    client.hello()
+    client.mav.param_request_list_send(1, 1)
+    client.mav.param_set_send(1, 1, b"SIM_MAX_CMD_AGE", 0.2, ML.MAV_PARAM_TYPE_REAL32)
+    client.mav.param_set_send(1, 1, b"SIM_STALE_POLICY", 7.0, ML.MAV_PARAM_TYPE_REAL32)  # not a policy: refused
+    client.mav.command_long_send(1, 1, ML.MAV_CMD_REQUEST_MESSAGE, 0, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+    client.mav.command_long_send(1, 1, ML.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+    values, acks, version, sys_status = {}, {}, None, None
+    deadline = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < deadline and not is_poweroff(msg := client.recv()):
+        kind = msg.get_type()
+        if kind == "PARAM_VALUE":
+            values.setdefault(msg.param_id, []).append((msg.param_value, msg.param_count, msg.param_index))
+        elif kind == "COMMAND_ACK":
+            acks[msg.command] = msg.result
+        elif kind == "AUTOPILOT_VERSION":
+            version = msg
+        elif kind == "SYS_STATUS":
+            sys_status = msg
+    finish(proc)
+    assert len(values) == 6 and all(v[0][1] == 6 for v in values.values())
+    assert values["SIM_MAX_CMD_AGE"][-1][0] == pytest.approx(0.2)  # set, and the PARAM_VALUE says so
+    assert values["SIM_STALE_POLICY"][-1][0] == 1.0  # refused: still hover
+    assert acks == {ML.MAV_CMD_REQUEST_MESSAGE: ML.MAV_RESULT_ACCEPTED, ML.MAV_CMD_GET_HOME_POSITION: ML.MAV_RESULT_UNSUPPORTED}
+    assert version is not None and version.capabilities & ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    assert sys_status is not None and sys_status.voltage_battery == 65535
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    sets = [e["detail"] for e in events if e["event"] == "param_set"]
+    assert [(e["param"], e["accepted"]) for e in sets] == [("SIM_MAX_CMD_AGE", True), ("SIM_STALE_POLICY", False)]
