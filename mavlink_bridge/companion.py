@@ -39,8 +39,15 @@ command or an arithmetic error in the controller (1; nothing is sent for it), th
 (4). Before the vehicle is heard, :class:`HeartbeatTimeout` (3) or
 :class:`~mavlink_bridge.endpoint.EndpointError` (2, bad URL or port in use) is raised.
 
+Ground stations (:mod:`mavlink_bridge.client_side`, issue 13): the controller's gains are parameters of
+our component (``AISMC_K_R``, ...); a PARAM_SET changes the running controller at the next sample boundary,
+is said on stderr and recorded (``gains``, ``param_events`` in the summary). The controller's internals
+go out as DEBUG_FLOAT_ARRAY or NAMED_VALUE_FLOAT at ``--internals-rate`` Hz of sample time. Behind MAVProxy
+these reach us, and our replies the ground station, through the flight model's routing.
+
 Files in ``out_dir``: ``companion.csv`` (one row per processed sample, flushed about once a wall
-second), ``companion_summary.json`` (link statistics and how the run ended) and ``companion.tlog``.
+second), ``companion_summary.json`` (link statistics, the gains record and how the run ended) and
+``companion.tlog``, stamped in the vehicle's clock like ``telemetry.tlog`` (:mod:`mavlink_bridge.tlog_clock`).
 """
 
 from __future__ import annotations

@@ -7,14 +7,21 @@ been simulated. ``aismc-sitl sim`` is its command line (:func:`add_parser`, :fun
 Out (to the peer, MAVLink 2, common dialect; every unit conversion is :mod:`mavlink_bridge.wire`'s):
 
 * HEARTBEAT at 1 Hz of sim time and at least 1 Hz of wall time: MAV_TYPE_QUADROTOR,
-  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode CUSTOM_MODE_ENABLED),
-  ACTIVE while running (base_mode also SAFETY_ARMED), POWEROFF in the final heartbeats (sent three
+  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode 0), ACTIVE while running
+  (base_mode SAFETY_ARMED; never CUSTOM_MODE_ENABLED, custom_mode 0: we have no flight modes,
+  :mod:`mavlink_bridge.vehicle_status`), POWEROFF in the final heartbeats (sent three
   times back to back when the run ends, so one lost datagram does not leave the peer waiting).
 * ATTITUDE and ATTITUDE_QUATERNION every step, ``time_boot_ms`` = sim time of the sample, both in one
   write (over UDP one datagram with two frames: the peer is woken once per sample; pymavlink's
   ``recv_msg`` returns them one after the other).
-* SYSTEM_TIME at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep, freerun) or the
-  wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
+* SYSTEM_TIME and SYS_STATUS at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep,
+  freerun) or the wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
+* For ground stations (:mod:`mavlink_bridge.services`; not through the emulated link, not part of the
+  loop): the parameter protocol with the settings of :mod:`sitl.live_settings` (a PARAM_SET is applied
+  at the next step boundary and logged as a ``param_set`` event), COMMAND_LONG / COMMAND_INT answered with
+  COMMAND_ACK (AUTOPILOT_VERSION and SYS_STATUS on request), MAVLink FTP refused at once, and the routing
+  of :mod:`mavlink_bridge.routing`: behind a router (MAVProxy) a message for the companion, or the
+  companion's reply to the ground station, is sent back on the link.
 
 In: SET_ACTUATOR_CONTROL_TARGET, accepted only if ``target_system`` is ours, ``target_component`` is
 ours or 0, ``group_mlx`` is the rotor group and ``controls[0..3]`` are finite and in [0, 1]. Anything
@@ -38,12 +45,15 @@ Clock modes:
   non-blocking poll per step, after yielding the CPU once, so that a peer pinned to the same core can
   answer instead of waiting for the end of our time slice) until an accepted command answering a
   sample sent at or after the one that timed out arrives, and then resumes waiting, starting with the
-  current sample. (A free-running
+  current sample; a command refused as ``too_old`` counts too (issue 13: a late companion works through
+  the backlog of free-run samples before it catches up, and must not be refused forever). (A free-running
   server is always several samples ahead of any answer, so "answering the current sample" would never
   match; a command for any sample since the timeout proves the peer is alive again.) Both transitions
   are events (``lockstep_timeout``, ``lockstep_resumed``). A dead peer therefore costs one timeout and
-  the rest of the run completes at freerun speed; it can never hang the run. A peer HEARTBEAT is
-  required before step 0.
+  the rest of the run completes at freerun speed; it can never hang the run. A commander's HEARTBEAT
+  is required before step 0 (:mod:`mavlink_bridge.commander`: the ``--allow`` list, else the first
+  MAV_TYPE_ONBOARD_CONTROLLER; a ground station's never starts lockstep). Realtime and freerun start on
+  any peer's HEARTBEAT (a ground station watching is enough), but only a commander commands.
 * ``realtime``: step ``k`` is released at wall ``t0 + t_k / speedup`` (the server sleeps in
   ``Endpoint.wait``, handling messages meanwhile) and applies the newest command that has arrived. A
   late step runs at once (no drift, no skipping); releases later than one period are counted as
@@ -124,15 +134,20 @@ and the tlog about once a second, so a killed run leaves readable files):
   ``loop_wall_s`` / ``loop_steps_per_s`` / ``loop_cpu_s``: the step loop alone (``wall_time_s`` also
   counts the final flush of the logs).
 * ``events.jsonl``: one ``{"t_s": .., "event": .., "detail": ..}`` object per line.
-* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are run
-  epoch + sim time in lockstep and freerun, wall time in realtime. With an emulated link it records the
+* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are the
+  vehicle's clock, the one time base of every tlog of a run (:mod:`mavlink_bridge.tlog_clock`): run
+  epoch + sim time in lockstep and freerun (from the start STATUSTEXT on; the handshake before step 0 has
+  the earlier wall clock), wall time in realtime. With an emulated link it records the
   socket, i.e. the peer's end of the link: the frames the link delivered, when they were written, and
   the commands as they arrived, before the up direction acted on them.
 
 SIGTERM or SIGINT: the current step is finished, everything is written, and the run ends with status
 ``stopped`` (exit code 0 for SIGTERM, 130 for SIGINT).
 
-Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged, 2 bad input (scenario,
+A run in which no rotor command was accepted (every one refused, or none sent) ends ``uncommanded``:
+the vehicle flew on the stale policy alone, which is no result of a controller.
+
+Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged or uncommanded, 2 bad input (scenario,
 arguments, URL, port in use), 3 no peer heartbeat within ``wait_peer_s``, 130 SIGINT.
 """
 
@@ -1405,7 +1420,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override a scenario field before validation, e.g. --set duration_s=5 (YAML value); repeatable")
     p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
                    help="accept rotor commands only from this MAVLink system:component (repeatable); "
-                        "default: only from the first peer whose HEARTBEAT is heard")
+                        "default: only from the first MAV_TYPE_ONBOARD_CONTROLLER heard (never a ground station)")
     add_key_argument(p, "sign everything sent, refuse unsigned, wrongly signed and replayed frames")
     p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
 

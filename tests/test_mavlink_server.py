@@ -775,12 +775,15 @@ def test_a_ground_station_heard_first_neither_starts_lockstep_nor_commands(procs
     procs.append(proc)
     client = Client(port)
     procs.append(client)
-    end = time.monotonic() + 0.8
-    while time.monotonic() < end:  # only the GCS for 0.8 s: the vehicle keeps waiting (STANDBY, no sample)
+    deadline, end = time.monotonic() + TIMEOUT_S, None
+    while end is None or time.monotonic() < end:  # only the GCS: the vehicle answers, and keeps waiting
+        assert time.monotonic() < deadline, "the vehicle never answered the ground station"
         _gcs_heartbeat(client)
         msg = client.conn.recv_match(blocking=True, timeout=0.1)
         assert msg is None or msg.get_type() != "ATTITUDE"
-        assert msg is None or msg.get_type() != "HEARTBEAT" or msg.system_status == ML.MAV_STATE_STANDBY
+        if msg is not None and msg.get_type() == "HEARTBEAT":
+            assert msg.system_status == ML.MAV_STATE_STANDBY
+            end = end or time.monotonic() + 0.8  # it has heard us: 0.8 s more of STANDBY, no sample
     seen = serve_until_poweroff(client, lambda k: True)
     code, lines, err = finish(proc)
     assert code == 0, err
