@@ -24,7 +24,8 @@ from typing import Any, Callable, Mapping
 from pymavlink.dialects.v20 import common as _ml  # the dialect every Endpoint speaks (MAVLink 2, common)
 
 
-__all__ = ["CommandHandler", "REQUEST_MESSAGE", "SET_MESSAGE_INTERVAL", "REQUEST_AUTOPILOT_CAPABILITIES"]
+__all__ = ["CommandHandler", "FixedIntervals", "REQUEST_MESSAGE", "SET_MESSAGE_INTERVAL",
+           "REQUEST_AUTOPILOT_CAPABILITIES"]
 
 REQUEST_MESSAGE = _ml.MAV_CMD_REQUEST_MESSAGE
 SET_MESSAGE_INTERVAL = _ml.MAV_CMD_SET_MESSAGE_INTERVAL
@@ -82,6 +83,20 @@ class CommandHandler:
 
     def summary(self) -> dict[str, Any]:
         return {**self.counts, "by_command": {str(k): v for k, v in sorted(self.by_command.items())}}
+
+
+class FixedIntervals:
+    """A ``set_interval`` for a component whose clock fixes its message rates (the flight model: ATTITUDE
+    is the step, HEARTBEAT, SYSTEM_TIME and SYS_STATUS 1 Hz of sim time): asking for the interval a message
+    already has, or for the default (0), is accepted; any other interval, or a message not listed, is
+    denied. ``intervals_us``: message id -> its interval, us."""
+
+    def __init__(self, intervals_us: Mapping[int, float]):
+        self.intervals_us = dict(intervals_us)
+
+    def __call__(self, msg_id: int, interval_us: float) -> bool:
+        have = self.intervals_us.get(msg_id)
+        return have is not None and (interval_us == 0 or abs(interval_us - have) < 1.0)
 
 
 _AUTOPILOT_VERSION_ID = _MSG_AUTOPILOT_VERSION

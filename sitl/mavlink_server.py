@@ -171,6 +171,7 @@ from typing import Any, Callable, Sequence
 import numpy as np
 
 from mavlink_bridge.commander import CommanderPolicy
+from mavlink_bridge.commands import FixedIntervals
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
@@ -578,9 +579,12 @@ class _Server:
         self.policy = CommanderPolicy(options.allow)
         self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
                                  options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
+        # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
+        # every step, HEARTBEAT 0, SYS_STATUS 1, SYSTEM_TIME 2 at 1 Hz: the only intervals SET_MESSAGE_INTERVAL may ask
         self.services = ComponentServices(
             options.system_id, options.component_id, self.live.params(), route=True,
             messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
+            set_interval=FixedIntervals({30: 1e6 / self.rate_hz, 31: 1e6 / self.rate_hz, 0: 1e6, 1: 1e6, 2: 1e6}),
         )
         self._src = (0, 0)  # the sender of the command being validated
         self._motors_fresh = False  # a fresh command is in effect (SYS_STATUS motor-output health)

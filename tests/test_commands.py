@@ -57,3 +57,13 @@ def test_everything_else_is_unsupported_and_command_int_is_answered_too():
 def test_commands_for_another_component_get_no_reply():
     assert handler().handle(long(ml.MAV_CMD_GET_HOME_POSITION, target=(1, 191))) == []
     assert handler().handle(wire(ml.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3))) == []
+
+
+def test_fixed_intervals_accept_what_the_clock_already_does_and_deny_the_rest():
+    from mavlink_bridge.commands import FixedIntervals
+
+    h = handler(FixedIntervals({ml.MAVLINK_MSG_ID_ATTITUDE: 10_000.0}))
+    for interval, result in ((10_000, ml.MAV_RESULT_ACCEPTED), (0, ml.MAV_RESULT_ACCEPTED),
+                             (5_000, ml.MAV_RESULT_DENIED), (-1, ml.MAV_RESULT_DENIED)):
+        assert h.handle(long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_ATTITUDE, interval))[0].result == result
+    assert h.handle(long(ml.MAV_CMD_SET_MESSAGE_INTERVAL, ml.MAVLINK_MSG_ID_GPS_RAW_INT, 0))[0].result == ml.MAV_RESULT_DENIED
