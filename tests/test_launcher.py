@@ -184,3 +184,23 @@ def test_unreachable_endpoint_is_a_clear_error_in_bounded_time(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert f"tcp:127.0.0.1:{port}" in proc.stderr and "Traceback" not in proc.stderr
     assert elapsed < 15.0
+
+
+def test_an_uncommanded_flight_model_makes_a_run_that_never_passes(tmp_path):
+    """Issue 13: the flight model's ``uncommanded`` (no command accepted) is the launcher's status too, and
+    the summary says ``passed: false`` whatever the criteria's numbers are (a hover near the reference can
+    meet them)."""
+    import socket
+
+    from sitl.launcher import merge_logs
+    from sitl.mavlink_server import ServerOptions, serve
+
+    spec = resolve_spec(QUICK, None, None, {"duration_s": 1})
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        serve(spec, ServerOptions(f"udpout:127.0.0.1:{sink.getsockname()[1]}", clock="freerun", wait_peer_s=0.0,
+                                  out_dir=tmp_path))
+    result = merge_logs(spec, tmp_path)
+    assert result.status is ExitStatus.UNCOMMANDED and result.diverged
+    assert result.summary["status"] == "uncommanded" and result.summary["passed"] is False
+    assert "none of the 0 rotor commands" in result.message
