@@ -1,4 +1,5 @@
-"""The MAVLink services a component offers clients besides its loop: parameters, commands, FTP (a NAK), routing.
+"""The MAVLink services a component offers clients besides its loop: parameters, commands, FTP (a NAK),
+the mission protocol (no mission; a vehicle only), routing.
 
 One :class:`ComponentServices` per process (the flight model's component 1, the companion's 191). The
 process hands it every received message that is not part of its loop (:meth:`handle`) and sends what it
@@ -15,6 +16,8 @@ from .commands import MESSAGE_IDS as _COMMAND_IDS
 from .commands import CommandHandler
 from .ftp import MESSAGE_ID as _FTP_ID
 from .ftp import ftp_reply
+from .mission import MESSAGE_IDS as _MISSION_IDS
+from .mission import mission_reply
 from .params import MESSAGE_IDS as _PARAM_IDS
 from .params import Param, ParamChange, ParamTable
 from .routing import SharedLinkRouter
@@ -36,10 +39,11 @@ class ComponentServices:
 
     def __init__(self, system_id: int, component_id: int, params: Sequence[Param],
                  messages: Mapping[int, Callable[[], Any]], set_interval: Callable[[int, float], bool] | None = None,
-                 route: bool = False):
+                 route: bool = False, mission: bool = False):
         self.params = ParamTable(params, system_id, component_id)
         self.commands = CommandHandler(system_id, component_id, messages, set_interval)
         self.router = SharedLinkRouter(system_id, component_id) if route else None
+        self.mission = mission  # a vehicle: answer the mission protocol (no mission)
         self.changes: list[ParamChange] = []
 
     def heard(self, system: int, component: int, mav_type: int) -> None:
@@ -56,6 +60,9 @@ class ComponentServices:
             out.replies = self.commands.handle(msg)
         elif mid == _FTP_ID:
             reply = ftp_reply(msg, self.params.system_id, self.params.component_id)
+            out.replies = [] if reply is None else [reply]
+        elif mid in _MISSION_IDS and self.mission:
+            reply = mission_reply(msg, self.params.system_id, self.params.component_id)
             out.replies = [] if reply is None else [reply]
         if self.router is not None:
             out.forward = self.router.route(msg)

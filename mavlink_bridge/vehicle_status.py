@@ -9,7 +9,8 @@ Pure builders (pymavlink message objects from plain values; no sockets, no clock
   so it still names it STABILIZE.)
 * SYS_STATUS, 1 Hz of sim time: present and enabled = the gyro and the attitude estimate (the sensor
   model publishes attitude and rates) and the motor outputs; the motor outputs are healthy while a fresh
-  rotor command is in effect. No battery (voltage UINT16_MAX, current -1, remaining -1, as the spec says
+  rotor command is in effect; the health bits of what we do not have are set (nothing of it fails: a
+  clear bit makes ground stations raise alarms, MAVProxy says "fence breach" for the geofence's). No battery (voltage UINT16_MAX, current -1, remaining -1, as the spec says
   for unknown). ``errors_comm`` = garbage frames received; ``errors_count1`` = rotor commands refused.
   ``load`` and ``drop_rate_comm`` 0 (not measured).
 * AUTOPILOT_VERSION on request: MAVLink 2, float parameters, COMMAND_INT; ``flight_sw_version`` is the
@@ -29,6 +30,7 @@ SENSORS = _ml.MAV_SYS_STATUS_SENSOR_3D_GYRO | _ml.MAV_SYS_STATUS_AHRS | _ml.MAV_
 CAPABILITIES = (_ml.MAV_PROTOCOL_CAPABILITY_MAVLINK2 | _ml.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
                 | _ml.MAV_PROTOCOL_CAPABILITY_COMMAND_INT)
 _UNKNOWN_VOLTAGE = 65535
+_ALL_BITS = 0xFFFFFFFF  # health: a sensor we do not have is not failing
 
 
 def heartbeat_modes(armed: bool) -> tuple[int, int]:
@@ -37,7 +39,7 @@ def heartbeat_modes(armed: bool) -> tuple[int, int]:
 
 
 def sys_status_message(motors_healthy: bool, garbage_frames: int, refused_commands: int) -> Any:
-    health = SENSORS if motors_healthy else SENSORS & ~_ml.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
+    health = _ALL_BITS if motors_healthy else _ALL_BITS & ~_ml.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     return _ml.MAVLink_sys_status_message(SENSORS, SENSORS, health, 0, _UNKNOWN_VOLTAGE, -1, -1, 0,
                                           min(garbage_frames, 65535), min(refused_commands, 65535), 0, 0, 0)
 

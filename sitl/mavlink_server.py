@@ -582,7 +582,7 @@ class _Server:
         # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
         # every step, HEARTBEAT 0, SYS_STATUS 1, SYSTEM_TIME 2 at 1 Hz: the only intervals SET_MESSAGE_INTERVAL may ask
         self.services = ComponentServices(
-            options.system_id, options.component_id, self.live.params(), route=True,
+            options.system_id, options.component_id, self.live.params(), route=True, mission=True,
             messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
             set_interval=FixedIntervals({30: 1e6 / self.rate_hz, 31: 1e6 / self.rate_hz, 0: 1e6, 1: 1e6, 2: 1e6}),
         )

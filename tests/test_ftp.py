@@ -35,3 +35,4 @@ def test_every_request_gets_its_reply_at_once(opcode, reply, error):
 
 def test_a_request_for_another_component_is_not_ours():
     assert ftp_reply(request(ml.MAV_FTP_OPCODE_OPENFILERO, target=(1, 191)), 1, 1) is None
+

@@ -21,6 +21,7 @@ def test_sys_status_health_follows_fresh_commands_and_says_no_battery():
     motors = ml.MAV_SYS_STATUS_SENSOR_MOTOR_OUTPUTS
     assert fresh.onboard_control_sensors_health & motors and not stale.onboard_control_sensors_health & motors
     assert fresh.onboard_control_sensors_present == stale.onboard_control_sensors_present
+    assert fresh.onboard_control_sensors_health & ml.MAV_SYS_STATUS_GEOFENCE  # absent, so not failing
     assert (fresh.voltage_battery, fresh.current_battery, fresh.battery_remaining) == (65535, -1, -1)
     assert (fresh.errors_comm, fresh.errors_count1) == (3, 7)
 
