@@ -11,7 +11,7 @@ Layouts (loopback UDP, every process its own, no ``--allow``):
   --connect udpin:B``; the flight model starts first (the order that used to lose every command).
 
 The figures come from the processes' own logs, merged as the launcher merges them
-(:func:`sitl.launcher.merge_logs`): the tracking error is the RMS of the attitude minus the scenario's
+(:func:`aismc_sitl.launcher.merge_logs`): the tracking error is the RMS of the attitude minus the scenario's
 reference over the whole run, per axis, in rad.
 """
 
@@ -38,7 +38,7 @@ def _port() -> int:
 
 
 def _run(scenario: Path, clock: str, layout: str, out: Path) -> dict:
-    from sitl.launcher import merge_logs
+    from aismc_sitl.launcher import merge_logs
     from sitl.runner import resolve_spec
 
     out.mkdir(parents=True)
@@ -53,10 +53,10 @@ def _run(scenario: Path, clock: str, layout: str, out: Path) -> dict:
         sim_url, comp_url = f"udpout:127.0.0.1:{a}", f"udpin:127.0.0.1:{b}"
     else:
         sim_url, comp_url = f"udpin:127.0.0.1:{a}", f"udpout:127.0.0.1:{a}"
-    sim = subprocess.Popen([sys.executable, "-m", "sitl.mavlink_server", str(scenario), "--connect", sim_url,
+    sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.flight_model", str(scenario), "--connect", sim_url,
                             "--clock", clock, "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=open(out / "sim.err", "w"))
-    comp = subprocess.Popen([sys.executable, "-m", "mavlink_bridge.companion", str(scenario), "--connect", comp_url,
+    comp = subprocess.Popen([sys.executable, "-m", "aismc_sitl.companion", str(scenario), "--connect", comp_url,
                              "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=open(out / "companion.err", "w"))
     sim.wait()

@@ -25,9 +25,11 @@ from typing import Callable
 
 from mavlink_bridge.params import Param
 
+from .core import STALE_POLICIES, CommandPolicy
+
 __all__ = ["LiveSettings", "POLICY_CODES"]
 
-POLICY_CODES = ("hold", "hover", "cut")  # SIM_STALE_POLICY value -> stale policy name
+POLICY_CODES = STALE_POLICIES  # SIM_STALE_POLICY value -> stale policy name (0 hold, 1 hover, 2 cut)
 
 
 @dataclass
@@ -83,6 +85,6 @@ class LiveSettings:
             Param("SIM_LOCKSTEP_TMO", self.lockstep_timeout_s, None, "wall s, read-only"),
         ]
 
-    def stale_limit_steps(self) -> int:
-        """Steps a command stays fresh (the flight model's rule: floor(timeout * rate))."""
-        return int(math.floor(self.stale_timeout_s * self.rate_hz + 1e-9))
+    def policy(self) -> CommandPolicy:
+        """The command policy now in effect (:class:`sitl.core.CommandPolicy`)."""
+        return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)

@@ -108,13 +108,13 @@ def mavproxy(out: Path, master_port: int, outs: tuple[int, ...] = (), console: b
 
 
 def sim(out: Path, port: int, clock: str, duration_s: float, *extra: str) -> Proc:
-    return Proc("sim", [sys.executable, "-m", "sitl.mavlink_server", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
+    return Proc("sim", [sys.executable, "-m", "aismc_sitl.flight_model", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
                         "--clock", clock, "--set", f"duration_s={duration_s}", "--out", str(out / "sim"), *extra],
                 out)
 
 
 def companion(out: Path, port: int, *extra: str) -> Proc:
-    return Proc("companion", [sys.executable, "-m", "mavlink_bridge.companion", str(QUICK), "--connect",
+    return Proc("companion", [sys.executable, "-m", "aismc_sitl.companion", str(QUICK), "--connect",
                               f"udpin:127.0.0.1:{port}", "--out", str(out / "companion"), *extra], out)
 
 

@@ -6,6 +6,7 @@ import math
 
 import pytest
 
+from sitl.core import CommandPolicy
 from sitl.live_settings import LiveSettings
 
 
@@ -27,7 +28,7 @@ def test_sets_change_the_settings_and_bad_values_name_the_parameter():
     params["SIM_STALE_POLICY"].apply(2.0)
     params["SIM_STALE_TMO"].apply(0.25)
     params["SIM_MAX_CMD_AGE"].apply(math.inf)
-    assert (s.stale_policy, s.stale_limit_steps(), s.max_command_age_s, len(changed)) == ("cut", 25, math.inf, 3)
+    assert s.policy() == CommandPolicy("cut", 0.25, math.inf, 0.5) and len(changed) == 3
     for name, value in (("SIM_STALE_POLICY", 1.5), ("SIM_STALE_TMO", -1.0), ("SIM_MAX_CMD_AGE", 0.0),
                         ("SIM_HOVER_DECAY", math.nan)):
         with pytest.raises(ValueError, match=name):

@@ -87,8 +87,8 @@ emulated here, in **simulated** time, between the plant and the socket:
   logs exactly as without emulation (``delivered`` is 1 and the observed link delays 0 by construction).
 
 In ``realtime`` the server does not emulate the link (an event ``link_not_emulated`` and a warning say
-so if it is not ideal): the wall-time relay (:mod:`mavlink_bridge.relay`, ``aismc-sitl relay``) between
-the two processes does; :func:`sitl.launcher.run_mavlink` starts it.
+so if it is not ideal): the wall-time relay (:mod:`aismc_sitl.relay`, ``aismc-sitl relay``) between
+the two processes does; :func:`aismc_sitl.launcher.run_mavlink` starts it.
 
 Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
 received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
@@ -175,7 +175,7 @@ from mavlink_bridge.commands import FixedIntervals
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.relay import link_to_dict
+from mavlink_bridge.link import link_to_dict
 from mavlink_bridge.services import ComponentServices
 from mavlink_bridge.vehicle_status import (
     autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
@@ -195,10 +195,12 @@ from mavlink_bridge.wire import (
     usec_to_s,
 )
 
-from .errors import ScenarioError
-from .live_settings import LiveSettings
-from .runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
-from .spec import CLOCK_MODES, ScenarioSpec
+from sitl.errors import ScenarioError
+from sitl.live_settings import LiveSettings
+from sitl.scenario import parse_override
+from sitl.runner import VEHICLE_COLUMNS, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
+from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
     "ServerOptions",
@@ -222,7 +224,6 @@ __all__ = [
     "main",
 ]
 
-STALE_POLICIES = ("hold", "hover", "cut")
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
@@ -262,19 +263,6 @@ _HEARTBEAT_INTERVAL_S = 1.0
 _MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 
 
-class StaleState(enum.IntEnum):
-    """Per-step command state; the value is the ``stale_state`` column code."""
-
-    FRESH = 0
-    HOLD = 1
-    HOVER = 2
-    CUT = 3
-    WAITING = 4
-
-
-_POLICY_STATE = {"hold": StaleState.HOLD, "hover": StaleState.HOVER, "cut": StaleState.CUT}
-
-
 class ServerStatus(enum.Enum):
     """How a served run ended; the value is a sentence for people."""
 
@@ -309,10 +297,10 @@ class ServerOptions:
     attitude_rate_hz: float | None = None
     rotor_group: int = DEFAULT_ROTOR_GROUP
     lockstep_timeout_s: float = 1.0
-    stale_policy: str = "hover"
-    stale_timeout_s: float = 0.1
-    max_command_age_s: float = 0.5  # sim s; refuse older answers (math.inf: no limit)
-    hover_decay_s: float = 0.5
+    stale_policy: str = CommandPolicy.stale_policy
+    stale_timeout_s: float = CommandPolicy.stale_timeout_s
+    max_command_age_s: float = CommandPolicy.max_command_age_s  # sim s; refuse older answers (math.inf: no limit)
+    hover_decay_s: float = CommandPolicy.hover_decay_s
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
@@ -320,6 +308,10 @@ class ServerOptions:
     allow: tuple[tuple[int, int], ...] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
 
+    @property
+    def policy(self) -> CommandPolicy:
+        """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
+        return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
 
 class _CsvColumns(Mapping):
     """``ServerResult.data`` of a run with ``out_dir``: the columns of ``vehicle.csv``, read (once) when
@@ -389,15 +381,12 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
             f"attitude_rate_hz: expected a rate in (0, {MAX_ATTITUDE_RATE_HZ:g}] Hz (ATTITUDE.time_boot_ms has "
             f"1 ms resolution), got {rate!r}"
         )
-    if o.stale_policy not in STALE_POLICIES:
-        raise ValueError(f"stale_policy: expected one of {', '.join(STALE_POLICIES)}, got {o.stale_policy!r}")
+    o.policy.check()
     for name in ("speedup", "lockstep_timeout_s"):
         v = getattr(o, name)
         if not (math.isfinite(v) and v > 0.0):
             raise ValueError(f"{name}: expected a finite positive number, got {v!r}")
-    if not (o.max_command_age_s > 0.0):  # NaN too
-        raise ValueError(f"max_command_age_s: expected a number > 0 (inf: no limit), got {o.max_command_age_s!r}")
-    for name in ("stale_timeout_s", "hover_decay_s", "wait_peer_s"):
+    for name in ("wait_peer_s",):
         v = getattr(o, name)
         if not (math.isfinite(v) and v >= 0.0):
             raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
@@ -576,7 +565,7 @@ class _Server:
         )
         # issue 13: who commands (mavlink_bridge.commander), the settings a GCS may change (sitl.live_settings),
         # and the client services: parameters, commands, routing behind a router (mavlink_bridge.services).
-        self.policy = CommanderPolicy(options.allow)
+        self.commander = CommanderPolicy(options.allow)
         self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
                                  options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
         # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
@@ -627,7 +616,7 @@ class _Server:
         self.status = ServerStatus.COMPLETED
         self.message = ""
         self.signal: int | None = None
-        self.state_steps = [0] * len(StaleState)
+        self.hold = CommandHold(options.policy, self.rate_hz, self.hover_rpm, self.rpm_lo)  # the stale policy
         self.lockstep_timeouts = 0
         self.lockstep_resumes = 0
         self.free_steps = 0
@@ -662,7 +651,7 @@ class _Server:
                 # ``peer`` is the commander once heard, else the first peer
                 src = (m.get_srcSystem(), m.get_srcComponent())
                 self.services.heard(*src, m.type)
-                if self.policy.heard(*src, m.type) or self.peer is None:
+                if self.commander.heard(*src, m.type) or self.peer is None:
                     self.peer = {"system": src[0], "component": src[1], "type": m.type}
             else:
                 name = m.get_type()
@@ -675,9 +664,9 @@ class _Server:
         self.cmd_received += 1
         h = m._header
         self._src = (h.srcSystem, h.srcComponent)  # issue 13: named in the first refusal's stderr line
-        if (h.srcSystem, h.srcComponent) not in self.policy.commanders:
+        if (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             self._refuse("not_allowed", f"from {h.srcSystem}/{h.srcComponent}, not a commander "
-                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.policy.commanders)) or 'none yet'})")
+                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commander.commanders)) or 'none yet'})")
             return
         comp = m.target_component
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0):
@@ -696,7 +685,7 @@ class _Server:
         if j > self.answer_sample:
             self.answer_sample = j  # issue 13: the commander is answering again, even if too old (lockstep resume)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and self.step_k * self.period_s - sample_t > self.live.max_command_age_s + 1e-9:
+        if not current and too_old(self.step_k * self.period_s, sample_t, self.live.max_command_age_s):
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
                                     f"(max_command_age_s {self.live.max_command_age_s:g})")
             return
@@ -720,7 +709,7 @@ class _Server:
         comp = m.target_component
         h = m._header
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0) or (
-                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.policy.commanders:
+                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             pass  # not for us, or not from a commander: refused on delivery, never ends the wait
         elif usec == self.want_usec:
             self.matched = True
@@ -744,7 +733,7 @@ class _Server:
         self.refused[reason] += 1
         if self.refused[reason] == 1:
             self.logs.event(self.step_k * self.period_s, "refused", {"reason": reason, "detail": detail, "first": True})
-        line = self.policy.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
+        line = self.commander.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
         if line is not None:
             print(f"aismc-sitl sim: {line}", file=sys.stderr, flush=True)
 
@@ -757,16 +746,15 @@ class _Server:
         if handled.forward:
             ep.forward(m)
 
-    def _commit_settings(self, t_s: float) -> tuple[int, StaleState, float]:
-        """Apply the parameter sets queued since the last step (at this step boundary); log each as an
-        event. Returns the step loop's (stale limit in steps, stale policy state, hover decay s)."""
+    def _commit_settings(self, t_s: float) -> None:
+        """Apply the parameter sets queued since the last step (at this step boundary: the stale policy of
+        ``self.hold`` and the command-age limit); log each as an event."""
         replies, changes = self.services.commit()
         for reply in replies:
             self.endpoint.send(reply)
         for c in changes:
             self.logs.event(t_s, "param_set", c.as_dict())
-        live = self.live
-        return live.stale_limit_steps(), _POLICY_STATE[live.stale_policy], live.hover_decay_s
+        self.hold.set_policy(self.live.policy(), self.rate_hz)
 
     def _sys_status(self) -> Any:
         return sys_status_message(self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values()))
@@ -815,12 +803,12 @@ class _Server:
         deadline = time.monotonic() + self.o.wait_peer_s
         self._heartbeat(_MAV_STATE_STANDBY)
         lockstep = self.clock == "lockstep"
-        while not (self.policy.present if lockstep else self.peer is not None):
+        while not (self.commander.present if lockstep else self.peer is not None):
             if self.signal is not None:
                 return
             now = time.monotonic()
             if now >= deadline:
-                heard = f"; {self.policy.waiting_for()}" if lockstep else ""
+                heard = f"; {self.commander.waiting_for()}" if lockstep else ""
                 raise NoPeerError(
                     f"{self.o.url}: no HEARTBEAT from a {'commander' if lockstep else 'peer'} within "
                     f"{self.o.wait_peer_s:g} s ({self.clock} needs the companion or client running; start it, "
@@ -894,9 +882,9 @@ class _Server:
 
     def _uncommanded_message(self) -> str:
         refused = ", ".join(f"{k} {v}" for k, v in self.refused.items() if v)
-        who = ", ".join(f"{s}:{c}" for s, c in sorted(self.policy.commanders)) or "none"
+        who = ", ".join(f"{s}:{c}" for s, c in sorted(self.commander.commanders)) or "none"
         return (f"uncommanded: none of the {self.cmd_received} rotor commands received was accepted"
-                f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.policy.source})")
+                f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.commander.source})")
 
     def _on_signal(self, signum: int, _frame: Any) -> None:
         if self.signal is None:
@@ -919,8 +907,6 @@ class _Server:
         rows_extend = self.rows.extend
         monotonic = time.monotonic
         cpu_yield = getattr(os, "sched_yield", lambda: None)
-        exp = math.exp
-        isfinite = math.isfinite
         period = self.period_s
         n_steps = self.n_steps
         limit = self.spec.divergence_limit_rad
@@ -929,14 +915,9 @@ class _Server:
         realtime = clock == "realtime"
         pace = period / o.speedup
         timeout_s = o.lockstep_timeout_s
-        stale_limit = int(math.floor(o.stale_timeout_s * self.rate_hz + 1e-9))  # steps a command stays fresh
-        policy_state = _POLICY_STATE[o.stale_policy]
-        decay_s = o.hover_decay_s
-        hover = self.hover_rpm
-        hover4 = (hover, hover, hover, hover)
-        cut4 = (self.rpm_lo,) * 4
+        hold = self.hold
+        select = hold.select
         steps_per_s = max(1, int(round(self.rate_hz)))
-        state_steps = self.state_steps
         tclock = self.tlog_clock
         tclock.wall = realtime
         lateness_append = self.lateness_s.append
@@ -961,9 +942,6 @@ class _Server:
             src_system, src_component = mav.srcSystem, mav.srcComponent
         delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
 
-        state = StaleState.WAITING
-        arrival_k = -1  # step at which the newest accepted command was first available
-        stale_since = 0.0
         free = False  # lockstep only: True after a timeout, until the peer answers again
         timeout_k = 0
 
@@ -980,7 +958,7 @@ class _Server:
             t = k * period
             self.step_k = k
             if self.services.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
-                stale_limit, policy_state, decay_s = self._commit_settings(t)
+                self._commit_settings(t)
             if not realtime:
                 tclock.us = int((epoch_s + t) * 1e6)
             rpm_now = plant.rotor_rpm
@@ -1085,31 +1063,13 @@ class _Server:
             # -- choose the rotor speeds (stale policy)
             if self.cmd_new:
                 self.cmd_new = False
-                arrival_k = k
+                hold.arrived(k, self.cmd_rpm)  # type: ignore[arg-type]
                 self.cmd_applied += 1
-            if arrival_k < 0:
-                new_state = StaleState.WAITING
-                rpm = hover4
-            elif k - arrival_k <= stale_limit:
-                new_state = StaleState.FRESH
-                rpm = self.cmd_rpm
-            else:
-                new_state = policy_state
-                if state is StaleState.FRESH:
-                    stale_since = t
-                if new_state is StaleState.HOLD:
-                    rpm = self.cmd_rpm
-                elif new_state is StaleState.CUT:
-                    rpm = cut4
-                else:
-                    c = self.cmd_rpm
-                    f = exp(-(t - stale_since) / decay_s) if decay_s > 0.0 else 0.0
-                    rpm = (hover + (c[0] - hover) * f, hover + (c[1] - hover) * f,
-                           hover + (c[2] - hover) * f, hover + (c[3] - hover) * f)
+            state = hold.state
+            rpm = select(k, t)
+            new_state = hold.state
             if new_state is not state:
-                self._transition(t, state, new_state, arrival_k)
-                state = new_state
-            state_steps[new_state] += 1
+                self._transition(t, state, new_state, hold.arrival_k)
             j = self.cmd_sample  # age: a whole number of periods when the command answers one of our samples
             rows_extend((t, *x, *rpm_now, self.cmd_time_s, (k - j) * period if j >= 0 else t - self.cmd_sample_t,
                          float(new_state), delivered, roll, pitch, yaw, p, q, r))
@@ -1117,8 +1077,7 @@ class _Server:
             advance(period, rpm)
             self.steps_done = k + 1
             x = plant.state
-            if not (abs(x.roll) < limit and abs(x.pitch) < limit and isfinite(x[2]) and isfinite(x[3])
-                    and isfinite(x[4]) and isfinite(x[5])):
+            if not within_limits(*x, limit):
                 self.status = ServerStatus.DIVERGED
                 t_end = (k + 1) * period
                 self.message = f"diverged at t={t_end:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
@@ -1210,7 +1169,7 @@ class _Server:
                 "free_steps": self.free_steps,
             },
             "realtime": self._lateness_stats(),
-            "stale_time_s": {s.name.lower(): self.state_steps[s] * self.period_s for s in StaleState},
+            "stale_time_s": {s.name.lower(): self.hold.state_steps[s] * self.period_s for s in StaleState},
             "stale_state_codes": {s.name.lower(): int(s) for s in StaleState},
             "link": self._link_summary(status != "running"),
             "endpoint": {
@@ -1220,9 +1179,9 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
-            "commanders": [{"system": a, "component": b} for a, b in sorted(self.policy.commanders)],
-            "commanders_from": self.policy.source,
-            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.policy.heard_ids.items())},  # issue 13
+            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commander.commanders)],
+            "commanders_from": self.commander.source,
+            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.commander.heard_ids.items())},  # issue 13
             "clients": self.services.summary(),  # issue 13: parameters, commands, forwarded messages
             "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
@@ -1460,8 +1419,6 @@ def cmd_sim(args: argparse.Namespace) -> int:
     """``aismc-sitl sim``; the exit code. Stdout carries JSON lines only, one object each:
     ``{"event": "ready", "peer": ...}`` once, ``{"event": "progress", "t_s": .., "steps": ..}`` about once a
     wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
-    from .scenario import parse_override
-
     die_with_parent()
     try:
         if args.resolved_spec:
@@ -1503,7 +1460,7 @@ def cmd_sim(args: argparse.Namespace) -> int:
 
 
 def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m sitl.mavlink_server ARGS`` = ``aismc-sitl sim ARGS``."""
+    """``python -m aismc_sitl.flight_model ARGS`` = ``aismc-sitl sim ARGS``."""
     parser = argparse.ArgumentParser(
         prog="aismc-sitl sim", description=__doc__.splitlines()[0],
         formatter_class=argparse.ArgumentDefaultsHelpFormatter,
