@@ -3,8 +3,9 @@
 Every numeric gain of the controller's gains dataclass (:mod:`controller.aismc`, ``pid``, ``smc``) is one
 float parameter per element, named ``<CONTROLLER>_<GAIN>_<AXIS>`` in at most 16 characters: the axis is
 ``R``, ``P`` or ``Y`` for a per-axis triple, the index ``0`` .. ``4`` for the five Θ entries
-(``AISMC_K_R``, ``AISMC_LAM1_P``, ``AISMC_GAMMA3``, ``PID_KP_Y``, ``SMC_K1_R``). Strings (``switching``,
-``law``) and bounds that are off (``theta_min: null``) are not parameters.
+(``AISMC_K_R``, ``AISMC_LAM1_P``, ``AISMC_GAMMA3``, ``PID_KP_Y``, ``SMC_K1_R``, ``PX4_RATE_P_R``). Strings
+(``switching``, ``law``, a gain given as ``'auto'``) and bounds that are off (``theta_min: null``) are not
+parameters.
 
 A set builds the new gains with :func:`dataclasses.replace`, so the dataclass checks them as the gains
 file is checked (a refused value raises ValueError and changes nothing), and hands them to the
@@ -28,6 +29,9 @@ _ABBREV = {
     "boundary_layer": "BLAYER", "adaptation_dead_zone": "DEADZONE", "theta_min": "THMIN", "theta_max": "THMAX",
     "leakage": "LEAK", "accel_filter_hz": "ACC_FHZ", "max_dt_s": "MAX_DT",
     "kp": "KP", "ki": "KI", "kd": "KD", "integral_limit": "ILIM", "C": "C", "K1": "K1", "K2": "K2",
+    "angle_p": "ANG_P", "rate_max_deg_s": "RATE_MAX", "rate_p": "RATE_P", "rate_i": "RATE_I", "rate_d": "RATE_D",
+    "rate_ff": "RATE_FF", "rate_k": "RATE_K", "int_lim": "INT_LIM", "integrator_attenuation_deg_s": "I_ATT",
+    "dgyro_cutoff_hz": "DGYRO_HZ", "yaw_torque_cutoff_hz": "YAW_TQ_HZ", "phi": "PHI", "k1": "K1", "k2": "K2",
 }
 _AXES = ("R", "P", "Y")
 

@@ -118,6 +118,14 @@ def companion(out: Path, port: int, *extra: str) -> Proc:
                               f"udpin:127.0.0.1:{port}", "--out", str(out / "companion"), *extra], out)
 
 
+def companion_param_count() -> int:
+    """The quick scenario's controller gains, plus CMP_INTERNALS_HZ."""
+    from mavlink_bridge.tuning import gain_param_names
+    from sitl.runner import build_control_stack, resolve_spec
+
+    return len(gain_param_names(build_control_stack(resolve_spec(str(QUICK), None, None, None)).controller.gains)) + 1
+
+
 def summary(out: Path, name: str) -> dict:
     return json.loads((out / name).read_text())
 
@@ -192,7 +200,7 @@ def test_mavproxy_param_set_changes_a_companion_gain_mid_run(procs, tmp_path):
     mp.wait_for("Received 6 parameters")
     mp.send("set target_component 191")
     mp.send("param fetch")
-    mp.wait_for("Received 32 parameters")
+    mp.wait_for(f"Received {companion_param_count()} parameters")
     mp.send("param set AISMC_K_R 2.5")
     mp.send("status DEBUG_FLOAT_ARRAY")
     assert s.wait() == 0, s.err.read_text()

@@ -29,8 +29,9 @@ def run(st, t0, n, tuner_at=None):
     return out
 
 
-@pytest.mark.parametrize("name, count, first", [("aismc", 31, "AISMC_LAM1_R"), ("pid", 13, "PID_KP_R"),
-                                                ("smc", 9, "SMC_C_R")])
+@pytest.mark.parametrize("name, count, first", [("aismc", 32, "AISMC_LAM1_R"), ("pid", 13, "PID_KP_R"),
+                                                ("smc", 9, "SMC_C_R"), ("px4", 28, "PX4_ANG_P_R"),
+                                                ("smc_bl", 9, "SMCBL_C_R"), ("stsmc", 10, "STSMC_C_R")])
 def test_every_numeric_gain_is_a_parameter_of_at_most_16_characters(name, count, first):
     names = gain_param_names(stack(name).controller.gains)
     assert len(names) == count == len(set(names)) and names[0] == first
