@@ -27,7 +27,7 @@ __all__ = ["GainTuner", "gain_param_names"]
 _ABBREV = {
     "lambda1": "LAM1", "lambda2": "LAM2", "c": "C", "K": "K", "theta_init": "THINIT", "gamma": "GAMMA",
     "boundary_layer": "BLAYER", "adaptation_dead_zone": "DEADZONE", "theta_min": "THMIN", "theta_max": "THMAX",
-    "leakage": "LEAK", "accel_filter_hz": "ACC_FHZ", "max_dt_s": "MAX_DT",
+    "leakage": "LEAK", "accel_filter_hz": "ACC_FHZ", "max_dt_s": "MAX_DT", "adaptation_time_s": "ADAPT_T",
     "kp": "KP", "ki": "KI", "kd": "KD", "integral_limit": "ILIM", "C": "C", "K1": "K1", "K2": "K2",
     "angle_p": "ANG_P", "rate_max_deg_s": "RATE_MAX", "rate_p": "RATE_P", "rate_i": "RATE_I", "rate_d": "RATE_D",
     "rate_ff": "RATE_FF", "rate_k": "RATE_K", "int_lim": "INT_LIM", "integrator_attenuation_deg_s": "I_ATT",
