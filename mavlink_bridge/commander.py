@@ -2,7 +2,7 @@
 
 Contract: the flight model feeds every peer HEARTBEAT to :meth:`CommanderPolicy.heard` and asks
 :meth:`CommanderPolicy.allows` for every rotor command; :meth:`CommanderPolicy.refusal_line` says which
-refusals to tell a person about (once per source).
+refusals to tell a person about (once per source, for the first :data:`MAX_SOURCES_TOLD` sources).
 
 Rules (what a PX4 or ArduPilot user expects of an offboard link):
 
@@ -18,7 +18,11 @@ from __future__ import annotations
 
 from typing import Iterable
 
-__all__ = ["CommanderPolicy", "MAV_TYPE_GCS", "MAV_TYPE_ONBOARD_CONTROLLER"]
+__all__ = ["CommanderPolicy", "MAV_TYPE_GCS", "MAV_TYPE_ONBOARD_CONTROLLER", "MAX_SOURCES_TOLD"]
+
+# Sources whose first refusal is said on stderr; past that one line says the rest are only counted (a
+# flood of forged ids must not fill a pipe nobody reads until the end, nor a terminal).
+MAX_SOURCES_TOLD = 8
 
 MAV_TYPE_GCS = 6
 MAV_TYPE_ONBOARD_CONTROLLER = 18
@@ -66,11 +70,15 @@ class CommanderPolicy:
         return f"waiting for a commander: {want}; heard {heard or 'no HEARTBEAT'}"
 
     def refusal_line(self, system: int, component: int, reason: str, detail: str) -> str | None:
-        """The stderr line for the first refused command of this source; None after that."""
+        """The stderr line for the first refused command of this source; None after that (and for every
+        source after the first :data:`MAX_SOURCES_TOLD`, which one last line announces)."""
         key = (system, component)
-        if key in self._told:
+        if key in self._told or len(self._told) > MAX_SOURCES_TOLD:
             return None
         self._told.add(key)
+        if len(self._told) > MAX_SOURCES_TOLD:
+            return (f"refusing rotor commands from more than {MAX_SOURCES_TOLD} sources; the others are counted by "
+                    f"reason in the summary, not said here")
         mav_type = self.heard_ids.get(key)
         kind = "" if mav_type is None else f", MAV_TYPE {mav_type}"
         return (f"refusing rotor commands from {system}:{component}{kind}: {reason} ({detail}); "

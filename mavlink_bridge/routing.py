@@ -8,8 +8,9 @@ MAVProxy does not forward from one ``--out`` to another, nor process what an ``-
 replies and controller telemetry for the ground station would all stop at the flight model.
 
 Rule (MAVLink's routing rules, https://mavlink.io/en/guide/routing.html, applied to the components
-seen behind our one link instead of to separate links): a message from source S is sent back on the link
-when another component T (not S, not us) has been heard there, and the message is
+seen behind our one link instead of to separate links): a message from source S, a component whose
+HEARTBEAT has been heard, is sent back on the link when another such component T (not S, not us) has
+been heard there, and the message is
 
 * addressed to T (``target_system``/``target_component``; component 0 = every component of that
   system; system 0 = broadcast), and not to us; or
@@ -18,7 +19,9 @@ when another component T (not S, not us) has been heard there, and the message i
 
 A message is forwarded as received (its sender's ids, sequence number and signature untouched). With the
 companion connected straight to the flight model (the launcher's layout) nobody else is heard on the
-link and nothing is forwarded.
+link and nothing is forwarded. Only components that send HEARTBEATs are routed (every real one does, at
+1 Hz), so a flood of forged ids is not reflected; and the loop's own messages (rotor commands, ATTITUDE)
+are never forwarded, so nothing but the vehicle's own samples ever reach the companion.
 """
 
 from __future__ import annotations
@@ -29,7 +32,8 @@ from .commander import MAV_TYPE_GCS
 
 __all__ = ["SharedLinkRouter"]
 
-_NEVER = frozenset({"SET_ACTUATOR_CONTROL_TARGET", "BAD_DATA"})  # the loop's own commands: consumed, never echoed
+# the loop's own messages: commands are consumed, and the companion must only ever see our own samples
+_NEVER = frozenset({"SET_ACTUATOR_CONTROL_TARGET", "ATTITUDE", "ATTITUDE_QUATERNION", "BAD_DATA"})
 
 
 class SharedLinkRouter:
@@ -39,25 +43,20 @@ class SharedLinkRouter:
 
     def __init__(self, system_id: int, component_id: int):
         self.own = (system_id, component_id)
-        self.types: dict[tuple[int, int], int | None] = {}  # sources heard -> MAV_TYPE (None: no HEARTBEAT yet)
+        self.types: dict[tuple[int, int], int] = {}  # components whose HEARTBEAT was heard -> MAV_TYPE
         self.forwarded = 0
 
-    def heard(self, system: int, component: int, mav_type: int | None = None) -> None:
+    def heard(self, system: int, component: int, mav_type: int) -> None:
+        """A HEARTBEAT from ``system``/``component``."""
         key = (system, component)
-        if key == self.own:
-            return
-        if mav_type is not None or key not in self.types:
+        if key != self.own:
             self.types[key] = mav_type
 
     def route(self, msg: Any) -> bool:
-        """Note ``msg``'s sender; True if it should be sent back on the link."""
+        """True if ``msg`` should be sent back on the link."""
         h = msg._header
         src = (h.srcSystem, h.srcComponent)
-        if src == self.own:
-            return False
-        if src not in self.types:
-            self.types[src] = None
-        if len(self.types) < 2 or msg.get_type() in _NEVER:
+        if src not in self.types or len(self.types) < 2 or msg.get_type() in _NEVER:
             return False
         ts = getattr(msg, "target_system", None)
         if ts is None or ts == 0:

@@ -37,3 +37,12 @@ def test_the_first_refusal_of_each_source_is_said_once_with_ids_and_reason():
     assert line.startswith("refusing rotor commands from 255:230, MAV_TYPE 6: not_allowed") and "1:191" in line
     assert p.refusal_line(255, 230, "too_old", "later") is None
     assert p.refusal_line(1, 191, "too_old", "x").startswith("refusing rotor commands from 1:191: too_old")
+
+
+def test_a_flood_of_forged_sources_is_said_for_the_first_few_then_once_for_the_rest():
+    from mavlink_bridge.commander import MAX_SOURCES_TOLD
+
+    p = CommanderPolicy()
+    lines = [p.refusal_line(s, 191, "not_allowed", "x") for s in range(1, 200)]
+    said = [line for line in lines if line is not None]
+    assert len(said) == MAX_SOURCES_TOLD + 1 and "more than 8 sources" in said[-1]

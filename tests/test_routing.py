@@ -44,3 +44,12 @@ def test_what_is_ours_the_loop_and_a_gcs_broadcast_are_not_forwarded():
     assert not r.route(wire(ml.MAVLink_heartbeat_message(6, 8, 0, 0, 4, 3), GCS))
     assert not r.route(wire(ml.MAVLink_param_set_message(1, 77, b"X", 1.0, 9), GCS))  # nobody 1:77 here
     assert r.forwarded == 0
+
+
+def test_sources_never_heard_by_heartbeat_and_foreign_samples_are_not_reflected():
+    r = router_with((GCS, ml.MAV_TYPE_GCS), (COMPANION, ml.MAV_TYPE_ONBOARD_CONTROLLER))
+    forged = (77, 191)  # a flood's made-up id: no HEARTBEAT
+    assert not r.route(wire(ml.MAVLink_param_value_message(b"X", 1.0, 9, 1, 0), forged))
+    assert not r.route(wire(ml.MAVLink_param_set_message(1, 191, b"AISMC_K_R", 9.0, 9), forged))
+    assert not r.route(wire(ml.MAVLink_attitude_message(5, 0.5, 0, 0, 0, 0, 0), GCS))  # only ours reach the companion
+    assert r.forwarded == 0
