@@ -683,6 +683,11 @@ class _Companion:
             if not ready_done and self.heard:
                 ready_done = True
                 last_rx = now
+                # issue 13: our HEARTBEAT before our first command, so that a vehicle choosing its commander
+                # by HEARTBEAT (behind a router our earlier hellos may have gone nowhere) knows us by then
+                send(heartbeat)
+                st.heartbeats_sent += 1
+                next_heartbeat = now + _HEARTBEAT_PERIOD_S
                 if ready is not None:
                     ready(self.ready_event())
             if best is not None:
