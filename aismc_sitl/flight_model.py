@@ -174,13 +174,13 @@ from mavlink_bridge.commander import CommanderPolicy
 from mavlink_bridge.commands import FixedIntervals
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import DirectionSpec, LinkDirection, direction_summary
-from mavlink_bridge.link import link_to_dict
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
 from mavlink_bridge.services import ComponentServices
 from mavlink_bridge.vehicle_status import (
     autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
 )
-from mavlink_bridge.signals import die_with_parent
+from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
@@ -188,9 +188,8 @@ from mavlink_bridge.wire import (
     CommandRejected,
     attitude_fields,
     controls_to_rpm,
-    ms_to_s,
     quaternion_wxyz,
-    s_to_usec,
+    sample_of,
     sim_time_ms,
     usec_to_s,
 )
@@ -712,10 +711,7 @@ class _Server:
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
-        j = int(round(usec * 1e-6 * self.rate_hz))
-        if 0 <= j <= self.step_k and _answer_usec(j * self.period_s) == usec:
-            return j
-        return -1
+        return sample_of(usec, self.step_k, self.rate_hz)
 
     def _refuse(self, reason: str, detail: str) -> None:
         self.refused[reason] += 1
@@ -822,45 +818,44 @@ class _Server:
         })
         if self.link_mode == "none" and not self.spec.link.is_ideal:
             self.logs.event(0.0, "link_not_emulated", self._link_summary(False)["note"])
-        previous = _install_signal_handlers(self._on_signal)
-        try:
-            waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
-            if waiting:
-                try:
-                    self._wait_peer()
-                except NoPeerError as exc:
-                    self.logs.event(0.0, "no_peer", str(exc))
-                    self._finish(None, no_peer=str(exc))
-                    raise
-                if self.peer is not None:
-                    self.logs.event(0.0, "peer", self.peer)
-                    self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
-            info = {
-                "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
-                "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
-                "system": o.system_id, "component": o.component_id,
-            }
-            if ready is not None and self.signal is None:
-                ready(info)
-            if self.signal is None:
-                self._loop()
-            status = self.status
-            if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
-                status = ServerStatus.STOPPED
-            if status is ServerStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
-                status = ServerStatus.UNCOMMANDED
-                self.message = self._uncommanded_message()
-            return self._finish(status)
-        except NoPeerError:
-            raise
-        except BaseException as exc:
-            self.message = f"error: {type(exc).__name__}: {exc}"
-            self._finish(None, error=self.message)
-            raise
-        finally:
-            _restore_signal_handlers(previous)
-            self.endpoint.stop()
-            self.logs.close()
+        with StopSignals(wakeup=False, on_signal=self._on_signal):  # the current step ends, the logs close
+            try:
+                waiting = self.clock == "lockstep" or o.wait_peer_s > 0.0
+                if waiting:
+                    try:
+                        self._wait_peer()
+                    except NoPeerError as exc:
+                        self.logs.event(0.0, "no_peer", str(exc))
+                        self._finish(None, no_peer=str(exc))
+                        raise
+                    if self.peer is not None:
+                        self.logs.event(0.0, "peer", self.peer)
+                        self._heartbeat(_MAV_STATE_STANDBY)  # the peer's first heartbeat from us, before step 0
+                info = {
+                    "event": "ready", "peer": self.peer, "url": o.url, "clock": self.clock,
+                    "attitude_rate_hz": self.rate_hz, "steps": self.n_steps,
+                    "system": o.system_id, "component": o.component_id,
+                }
+                if ready is not None and self.signal is None:
+                    ready(info)
+                if self.signal is None:
+                    self._loop()
+                status = self.status
+                if status is ServerStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
+                    status = ServerStatus.STOPPED
+                if status is ServerStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
+                    status = ServerStatus.UNCOMMANDED
+                    self.message = self._uncommanded_message()
+                return self._finish(status)
+            except NoPeerError:
+                raise
+            except BaseException as exc:
+                self.message = f"error: {type(exc).__name__}: {exc}"
+                self._finish(None, error=self.message)
+                raise
+            finally:
+                self.endpoint.stop()
+                self.logs.close()
 
     def _uncommanded_message(self) -> str:
         refused = ", ".join(f"{k} {v}" for k, v in self.refused.items() if v)
@@ -868,7 +863,7 @@ class _Server:
         return (f"uncommanded: none of the {self.cmd_received} rotor commands received was accepted"
                 f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.commander.source})")
 
-    def _on_signal(self, signum: int, _frame: Any) -> None:
+    def _on_signal(self, signum: int) -> None:
         if self.signal is None:
             self.signal = signum
             self.logs.event(self.step_k * self.period_s, "signal", signal.Signals(signum).name)
@@ -981,7 +976,7 @@ class _Server:
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
-                self.want_usec = want * 1000  # == _answer_usec(t): the ATTITUDE's ms, echoed in us
+                self.want_usec = want * 1000  # == answer_usec(t): the ATTITUDE's ms, echoed in us
                 self.matched = False
                 if free:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
@@ -1263,27 +1258,6 @@ class _Server:
             self.status, self.message, summary, SERVER_COLUMNS, data, self.logs.events, self.peer, self.signal,
             self.logs.out_dir, dict(self.logs.files),
         )
-
-
-def _answer_usec(t_s: float) -> int:
-    """The ``time_usec`` of a command answering the ATTITUDE sent at sim time ``t_s`` (its ms, in us)."""
-    return s_to_usec(ms_to_s(sim_time_ms(t_s)))
-
-
-def _install_signal_handlers(handler: Callable[[int, Any], None]) -> dict[int, Any]:
-    """SIGTERM/SIGINT -> ``handler`` (only possible in the main thread); the previous handlers."""
-    previous: dict[int, Any] = {}
-    try:
-        for sig in (signal.SIGTERM, signal.SIGINT):
-            previous[sig] = signal.signal(sig, handler)
-    except ValueError:  # not the main thread: the caller keeps its own handling
-        pass
-    return previous
-
-
-def _restore_signal_handlers(previous: dict[int, Any]) -> None:
-    for sig, h in previous.items():
-        signal.signal(sig, h)
 
 
 def serve(
