@@ -69,7 +69,8 @@ emulated here, in **simulated** time, between the plant and the socket:
   ``t_k``; at each step everything ``down`` has due by ``t_k`` is written in **one** datagram (so the
   peer reads it as one poll batch and answers only its newest ATTITUDE). Not through the link: the
   heartbeats of the handshake before step 0 and the final STATUSTEXT and POWEROFF heartbeats (not part of
-  the run), and the wall-time keep-alive HEARTBEAT sent only when a step takes over a wall second (it
+  the run), SYS_STATUS and what the client services send (not part of the loop), and the wall-time
+  keep-alive HEARTBEAT sent only when a step takes over a wall second (it
   would make the offered sequence, hence the link's random draws, depend on wall time). Messages still
   in flight when the run ends are never written.
 * every SET_ACTUATOR_CONTROL_TARGET reaching the socket is offered to ``up`` at the current step's sim
@@ -771,7 +772,9 @@ class _Server:
         unix_s = time.time() if self.clock == "realtime" else self.epoch_s + t_s
         ep = self.endpoint
         self._send(ep.mav.system_time_encode(int(round(unix_s * 1e6)), sim_time_ms(t_s)), t_s)
-        self._send(self._sys_status(), t_s)  # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME
+        # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME; not through the emulated link (not part
+        # of the loop: the link's draws, hence the in-process twin of the run, stay those of the loop's messages)
+        self.endpoint.send(self._sys_status())
 
     # -- phases -------------------------------------------------------------------------------------
     def _wait_peer(self) -> None:
