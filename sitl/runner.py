@@ -43,6 +43,7 @@ from mavlink_bridge.wire import (
 from .core import CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from .disturbances import DisturbanceModel
 from .metrics import summarize
+from .verdict import judge
 from .plant import Plant
 from .scenario import controller_spec, load_scenario
 from .sensors import Sensor
@@ -189,7 +190,7 @@ def resolve_spec(
             raise ValueError("overrides apply to a scenario file; pass a path, or change the ScenarioSpec")
         if controller is not None:
             name, _, preset = controller.partition(":")
-            spec = _replace(spec, controller=controller_spec(name, preset or "paper"))
+            spec = _replace(spec, controller=controller_spec(name, preset or "paper", gains_dir=spec.gains_dir))
     else:
         if controller is not None:
             name, _, preset = controller.partition(":")
@@ -338,7 +339,8 @@ def build_summary(
     **extra: Any,
 ) -> dict[str, Any]:
     """``summary.json`` content: identification of the run, the metrics and how it ended."""
-    metrics = summarize(data, status is not ExitStatus.COMPLETED, spec.criteria)
+    completed = status is ExitStatus.COMPLETED
+    metrics = {**summarize(data, not completed), **judge(spec, data, completed)}
     n = len(data["t"])
     sim_time = n * spec.control_period_s
     summary: dict[str, Any] = {
