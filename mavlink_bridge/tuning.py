@@ -39,7 +39,7 @@ _AXES = ("R", "P", "Y")
 def _slots(gains: Any) -> list[tuple[str, str, int | None]]:
     """(parameter name, field, element index or None) for every numeric gain of ``gains``."""
     prefix = type(gains).__name__.removesuffix("Gains").upper()
-    out = []
+    out: list[tuple[str, str, int | None]] = []
     for f in dataclasses.fields(gains):
         value = getattr(gains, f.name)
         short = _ABBREV.get(f.name, f.name.upper()[:8])

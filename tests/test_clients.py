@@ -75,7 +75,7 @@ class Proc:
         try:
             return self.p.wait(timeout)
         except subprocess.TimeoutExpired:
-            raise AssertionError(f"{self.name} still running after {timeout:g} s; stderr:\n{self.err.read_text()[-2000:]}")
+            raise AssertionError(f"{self.name} still running after {timeout:g} s; stderr:\n{self.err.read_text()[-2000:]}") from None
 
     def stop(self) -> None:
         if self.p.poll() is None:
