@@ -78,11 +78,15 @@ class PX4:
         if vehicle is None:
             raise ValueError("px4: needs the vehicle's torque authority (make_controller(..., vehicle=...)): "
                              "its gains are normalised to it")
-        self.gains = gains
         self.torque_authority_nm = tuple(float(t) for t in vehicle.torque_authority_nm)
+        self.set_gains(gains)
+        self.reset()
+
+    def set_gains(self, gains: PX4Gains) -> None:
+        """Use ``gains`` from the next update on (live tuning); the integrals and filters carry over."""
+        self.gains = gains
         self._rate_max = tuple(math.radians(r) for r in gains.rate_max_deg_s)
         self._att = math.radians(gains.integrator_attenuation_deg_s)
-        self.reset()
 
     def reset(self) -> None:
         self.integral = [0.0, 0.0, 0.0]  # normalised torque

@@ -56,6 +56,10 @@ class SMCBL:
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self.reset()
 
+    def set_gains(self, gains: SMCBLGains) -> None:
+        """Use ``gains`` from the next update on (live tuning); the states carry over."""
+        self.gains = gains
+
     def reset(self) -> None:
         self._t_prev: float | None = None
         self._last = ZERO_TORQUE

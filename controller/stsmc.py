@@ -69,6 +69,10 @@ class STSMC:
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self.reset()
 
+    def set_gains(self, gains: STSMCGains) -> None:
+        """Use ``gains`` from the next update on (live tuning); the states carry over."""
+        self.gains = gains
+
     def reset(self) -> None:
         self._t_prev: float | None = None
         self._last = ZERO_TORQUE
