@@ -44,7 +44,8 @@ from hypothesis import HealthCheck, given, settings
 from hypothesis import strategies as st
 
 from sitl.errors import ScenarioError
-from sitl.scenario import SCENARIO_KEYS, YAML_LIMITS, _StrictLoader, load_scenario, parse_override
+from sitl.scenario import SCENARIO_KEYS, load_scenario, parse_override
+from sitl.yaml_load import YAML_LIMITS, _StrictLoader
 from sitl.spec import ScenarioSpec
 
 REPO = Path(__file__).resolve().parents[1]
@@ -66,7 +67,7 @@ MIN_TRIED = {
     "alias_bombs": 80,
 }
 
-#: Longest ``problem`` part of a refusal: a quoted value is cut to a readable length (sitl.scenario._shown).
+#: Longest ``problem`` part of a refusal: a quoted value is cut to a readable length (sitl.errors.clipped).
 MAX_PROBLEM_CHARS = 400
 
 
@@ -181,7 +182,7 @@ def check_refusal(exc: ScenarioError, texts: Mapping[str, str]) -> str:
 
 def _schema_keys() -> list[str]:
     """Every key the schema knows (top level and nested), so random documents reach deep validation."""
-    from sitl.scenario import Record, Tagged
+    from sitl.schema import Record, Tagged
 
     keys: set[str] = set()
 
