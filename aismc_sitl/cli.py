@@ -24,7 +24,7 @@ import aismc_sitl.exits as exits
 from .api import run_scenario
 from .companion import add_parser as add_companion
 from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii
-from .flight_model import add_parser as add_sim
+from .flight_model_cli import add_parser as add_sim
 from .launcher import ChildFailed, recover
 from .plots import have_matplotlib
 from .relay import add_parser as add_relay

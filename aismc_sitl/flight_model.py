@@ -1,160 +1,19 @@
 """The flight-model process: the plant and sensor of a scenario behind a MAVLink endpoint, like PX4 SITL.
 
-Contract: ``serve(spec, options)`` publishes the measured attitude every step and applies the rotor
-commands a peer (the companion, or any pymavlink client) sends back, until the scenario's duration has
-been simulated. ``aismc-sitl sim`` is its command line (:func:`add_parser`, :func:`main`).
+Contract: ``serve(spec, options)`` publishes the measured attitude every step (HEARTBEAT, ATTITUDE,
+ATTITUDE_QUATERNION, SYSTEM_TIME, SYS_STATUS; MAVLink 2, common dialect, conversions in
+:mod:`mavlink_bridge.wire`) and applies the SET_ACTUATOR_CONTROL_TARGET rotor commands of its commander
+until the scenario's duration has been simulated, answering the microservices clients ask for
+(:mod:`mavlink_bridge.services`). The step semantics are :mod:`sitl.core`'s, the same as the
+in-process loop's (:func:`sitl.runner.run_linked`); clocks ``lockstep``, ``realtime`` and ``freerun``
+pace it. ``aismc-sitl sim`` is its command line (:mod:`aismc_sitl.flight_model_cli`).
 
-Out (to the peer, MAVLink 2, common dialect; every unit conversion is :mod:`mavlink_bridge.wire`'s):
-
-* HEARTBEAT at 1 Hz of sim time and at least 1 Hz of wall time: MAV_TYPE_QUADROTOR,
-  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode 0), ACTIVE while running
-  (base_mode SAFETY_ARMED; never CUSTOM_MODE_ENABLED, custom_mode 0: we have no flight modes,
-  :mod:`mavlink_bridge.vehicle_status`), POWEROFF in the final heartbeats (sent three
-  times back to back when the run ends, so one lost datagram does not leave the peer waiting).
-* ATTITUDE and ATTITUDE_QUATERNION every step, ``time_boot_ms`` = sim time of the sample, both in one
-  write (over UDP one datagram with two frames: the peer is woken once per sample; pymavlink's
-  ``recv_msg`` returns them one after the other).
-* SYSTEM_TIME and SYS_STATUS at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep,
-  freerun) or the wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
-* For ground stations (:mod:`mavlink_bridge.services`; not through the emulated link, not part of the
-  loop): the parameter protocol with the settings of :mod:`sitl.live_settings` (a PARAM_SET is applied
-  at the next step boundary and logged as a ``param_set`` event), COMMAND_LONG / COMMAND_INT answered with
-  COMMAND_ACK (AUTOPILOT_VERSION and SYS_STATUS on request), MAVLink FTP refused at once, and the routing
-  of :mod:`mavlink_bridge.routing`: behind a router (MAVProxy) a message for the companion, or the
-  companion's reply to the ground station, is sent back on the link.
-
-In: SET_ACTUATOR_CONTROL_TARGET, accepted only if ``target_system`` is ours, ``target_component`` is
-ours or 0, ``group_mlx`` is the rotor group and ``controls[0..3]`` are finite and in [0, 1]. Anything
-else is refused, counted by reason (``wrong_target``, ``wrong_group``, ``non_finite``,
-``out_of_range``) and never applied. ``time_usec`` names the sample the command answers:
-``time_boot_ms * 1000`` of that ATTITUDE (so rates above 1000 Hz, whose samples would share a
-millisecond, are refused at start). Every other valid message is counted by type; garbage is counted by
-the :class:`~mavlink_bridge.endpoint.Endpoint`.
-
-Each step ``k`` (``t_k = k / attitude_rate_hz``), in this order, exactly as
-:func:`sitl.runner.run_inprocess` does it: measure the plant (``sensor.measure(plant.state)``, same
-seeds), publish, obtain the command (per clock mode, below), choose the rotor speeds (stale policy,
-below), log the row, ``plant.advance(period, rpm)``, check divergence (same rule as the in-process loop).
-
-Clock modes:
-
-* ``lockstep``: after publishing sample ``k`` the server waits (handling every message meanwhile) for
-  an accepted command whose ``time_usec`` answers sample ``k``, up to ``lockstep_timeout_s`` of wall
-  time, then applies the newest accepted command. **Missing-command rule:** on a timeout the step
-  proceeds under the stale-command policy and the server stops waiting: it free-runs (one
-  non-blocking poll per step, after yielding the CPU once, so that a peer pinned to the same core can
-  answer instead of waiting for the end of our time slice) until an accepted command answering a
-  sample sent at or after the one that timed out arrives, and then resumes waiting, starting with the
-  current sample; a command refused as ``too_old`` counts too (issue 13: a late companion works through
-  the backlog of free-run samples before it catches up, and must not be refused forever). (A free-running
-  server is always several samples ahead of any answer, so "answering the current sample" would never
-  match; a command for any sample since the timeout proves the peer is alive again.) Both transitions
-  are events (``lockstep_timeout``, ``lockstep_resumed``). A dead peer therefore costs one timeout and
-  the rest of the run completes at freerun speed; it can never hang the run. A commander's HEARTBEAT
-  is required before step 0 (:mod:`mavlink_bridge.commander`: the ``--allow`` list, else the first
-  MAV_TYPE_ONBOARD_CONTROLLER; a ground station's never starts lockstep). Realtime and freerun start on
-  any peer's HEARTBEAT (a ground station watching is enough), but only a commander commands.
-* ``realtime``: step ``k`` is released at wall ``t0 + t_k / speedup`` (the server sleeps in
-  ``Endpoint.wait``, handling messages meanwhile) and applies the newest command that has arrived. A
-  late step runs at once (no drift, no skipping); releases later than one period are counted as
-  ``overruns``.
-* ``freerun``: no waiting and no pacing; one poll per step.
-
-The link (``spec.link``, :class:`mavlink_bridge.link.LinkSpec`; ``down`` = vehicle -> peer seeded
-``derived_seeds(seed)[3]``, ``up`` = peer -> vehicle seeded ``[2]``). In lockstep and freerun it is
-emulated here, in **simulated** time, between the plant and the socket:
-
-* every message of the run is framed when sent (it takes its sequence number then, so the peer's
-  sequence-gap loss detection sees what the link lost) and offered to ``down`` at the step's sim time
-  ``t_k``; at each step everything ``down`` has due by ``t_k`` is written in **one** datagram (so the
-  peer reads it as one poll batch and answers only its newest ATTITUDE). Not through the link: the
-  heartbeats of the handshake before step 0 and the final STATUSTEXT and POWEROFF heartbeats (not part of
-  the run), SYS_STATUS and what the client services send (not part of the loop), and the wall-time
-  keep-alive HEARTBEAT sent only when a step takes over a wall second (it
-  would make the offered sequence, hence the link's random draws, depend on wall time). Messages still
-  in flight when the run ends are never written.
-* every SET_ACTUATOR_CONTROL_TARGET reaching the socket is offered to ``up`` at the current step's sim
-  time (the time the lockstep wait ended) and validated and applied at the first step at or after its
-  delivery time. Other messages from the peer are not impaired.
-* **Lockstep rule with a link:** after releasing a step's datagram the server waits only if it holds an
-  ATTITUDE newer than every ATTITUDE delivered before (exactly the companion's rule for answering), and
-  then for the answer to the newest of them (timeout and missing-command rule as above), i.e. for that
-  answer to reach the socket; the up link then decides when it is applied. The server and the peer
-  therefore agree on every sample answered, and a run is reproducible bit for bit from its seed
-  (``link.unsolicited_answers`` counts commands that arrived unasked: 0 unless a timeout happened).
-  With latencies ``L_down`` and ``L_up`` at step ``T`` every command is applied
-  ``T ceil(L_down / T) + T ceil(L_up / T)`` after its sample.
-* an ideal link (the default) costs nothing: no link object is made, and the loop sends, waits and
-  logs exactly as without emulation (``delivered`` is 1 and the observed link delays 0 by construction).
-
-In ``realtime`` the server does not emulate the link (an event ``link_not_emulated`` and a warning say
-so if it is not ideal): the wall-time relay (:mod:`aismc_sitl.relay`, ``aismc-sitl relay``) between
-the two processes does; :func:`aismc_sitl.launcher.run_mavlink` starts it.
-
-Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
-received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
-back from a freeze answering what it found queued, a link that held it) is refused as ``too_old``: it never
-becomes the command in effect, so a stale one is not made fresh again by it. Per-step ``stale_state`` codes (the ``stale_state`` column of ``vehicle.csv``):
-
-====  =========  ==============================================================================
-code  name       rotor speeds applied
-====  =========  ==============================================================================
-0     fresh      the newest accepted command
-1     hold       stale, policy ``hold``: the last command, unchanged
-2     hover      stale, policy ``hover``: ``hover + (last - hover) * exp(-s / hover_decay_s)``, ``s`` =
-                 sim time since the command went stale
-3     cut        stale, policy ``cut``: every rotor at ``rotor_min_rpm``
-4     waiting    no command has ever been accepted: every rotor at the vehicle's hover speed
-====  =========  ==============================================================================
-
-A fresh command recovers at once. Transitions are events: ``stale`` (fresh -> 1/2/3) and ``fresh``
-(any -> 0; ``detail.first`` is true for the first command of the run).
-
-Files in ``out_dir`` (``vehicle.csv`` and ``events.jsonl`` flushed every 20 ms of wall time, the summary
-and the tlog about once a second, so a killed run leaves readable files):
-
-* ``vehicle.csv``: :data:`SERVER_COLUMNS`, floats as shortest round-trip ``repr`` (byte-identical to
-  :func:`sitl.runner.write_timeseries` of the same data). ``cmd_time_s = time_usec / 1e6`` of the newest
-  accepted command (NaN before any): the wire time of the sample it answers, which is the companion's
-  sample time (join on it). ``cmd_age_s = (k - j) / rate`` for the command in effect at step ``k``
-  answering sample ``j``: a whole number of periods, exactly 0 for a lockstep answer at any rate
-  (``cmd_time_s`` differs from ``t_j = j / rate`` by the ms rounding of ``time_boot_ms`` when the period
-  is not a whole number of ms); for a ``time_usec`` naming none of our samples, ``t - cmd_time_s``.
-  ``delivered``: 1 if this step's ATTITUDE was (or, still in flight, will be) delivered to the peer by the
-  link, 0 if the link lost it (1 always without link emulation); the peer's reply plays no part.
-  ``meas_*`` are the values put in the ATTITUDE message (yaw wrapped; the receiver sees them rounded to
-  float32).
-* ``vehicle_summary.json``: status, steps, commands accepted/applied/refused by reason and the command
-  age (``commands.cmd_age_s``: n, mean, median, p95, max over the steps with a command), lockstep
-  timeouts, sim time in each stale state (``stale_time_s``), ``link`` (mode ``sim_time`` or ``none``;
-  per direction ``configured``, the DirectionSpec as data, next to ``observed`` for the message type
-  that carries the loop, ATTITUDE down and SET_ACTUATOR_CONTROL_TARGET up: counts, loss rate, longest
-  and mean loss run, delay median/p95/p99/max/mean, from
-  :func:`~mavlink_bridge.link.direction_summary`, in the final summary; ``all_types``: the direction's
-  counters for every type), endpoint counters, wall time, realtime factor, and
-  ``loop_wall_s`` / ``loop_steps_per_s`` / ``loop_cpu_s``: the step loop alone (``wall_time_s`` also
-  counts the final flush of the logs).
-* ``events.jsonl``: one ``{"t_s": .., "event": .., "detail": ..}`` object per line.
-* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are the
-  vehicle's clock, the one time base of every tlog of a run (:mod:`mavlink_bridge.tlog_clock`): run
-  epoch + sim time in lockstep and freerun (from the start STATUSTEXT on; the handshake before step 0 has
-  the earlier wall clock), wall time in realtime. With an emulated link it records the
-  socket, i.e. the peer's end of the link: the frames the link delivered, when they were written, and
-  the commands as they arrived, before the up direction acted on them.
-
-SIGTERM or SIGINT: the current step is finished, everything is written, and the run ends with status
-``stopped`` (exit code 0 for SIGTERM, 130 for SIGINT).
-
-A run in which no rotor command was accepted (every one refused, or none sent) ends ``uncommanded``:
-the vehicle flew on the stale policy alone, which is no result of a controller.
-
-Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged or uncommanded, 2 bad input (scenario,
-arguments, URL, port in use), 3 no peer heartbeat within ``wait_peer_s``, 130 SIGINT.
+The full reference (message fields, step order, clock modes, the link in simulated time, the stale
+policy, files, exit codes) is ``docs/flight-model.md``.
 """
 
 from __future__ import annotations
 
-import argparse
 import json
 import math
 import os
@@ -166,14 +25,13 @@ from array import array
 from collections.abc import Iterator, Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
 from mavlink_bridge.commander import CommanderPolicy
 from mavlink_bridge.commands import FixedIntervals
-from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
-from mavlink_bridge.events import emit
+from mavlink_bridge.endpoint import Endpoint, profile_from_env
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
 from mavlink_bridge.services import ComponentServices
@@ -181,8 +39,7 @@ from mavlink_bridge.vehicle_status import (
     autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
 )
 import aismc_sitl.exits as exits
-from .signals import StopSignals, die_with_parent
-from mavlink_bridge.signing import add_key_argument, load_key
+from .signals import StopSignals
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
     DEFAULT_ROTOR_GROUP,
@@ -195,10 +52,8 @@ from mavlink_bridge.wire import (
     usec_to_s,
 )
 
-from sitl.errors import ScenarioError
 from sitl.live_settings import LiveSettings
-from sitl.scenario import parse_override
-from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds
 from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
@@ -219,8 +74,6 @@ __all__ = [
     "EXIT_NO_PEER",
     "EXIT_SIGINT",
     "serve",
-    "add_parser",
-    "main",
 ]
 
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
@@ -1275,134 +1128,3 @@ def serve(
     """
     with profile_from_env("sim"):
         return _Server(spec, options).run(ready, progress)
-
-
-# --------------------------------------------------------------------------------------------------
-# Command line
-
-
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    d = ServerOptions(url="")
-    p.add_argument("scenario", nargs="?", help="scenario YAML file (required unless --resolved-spec is given)")
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string: udpin:, udpout:, tcp: or tcpin: followed by HOST:PORT")
-    p.add_argument("--clock", choices=CLOCK_MODES, default=None, help="pacing; default: the scenario's clock")
-    p.add_argument("--speedup", type=float, default=d.speedup, help="realtime: sim seconds per wall second")
-    p.add_argument("--sysid", type=int, default=d.system_id, help="our MAVLink system id")
-    p.add_argument("--compid", type=int, default=d.component_id, help="our MAVLink component id (1 = autopilot)")
-    p.add_argument("--attitude-rate", type=float, default=None, metavar="HZ",
-                   help="ATTITUDE rate = simulation step rate; default: the scenario's control_rate_hz")
-    p.add_argument("--group", type=int, default=d.rotor_group, help="SET_ACTUATOR_CONTROL_TARGET.group_mlx accepted")
-    p.add_argument("--lockstep-timeout", type=float, default=d.lockstep_timeout_s, metavar="S",
-                   help="lockstep: wall time to wait for the command answering a sample")
-    p.add_argument("--stale-policy", choices=STALE_POLICIES, default=d.stale_policy,
-                   help="what the rotors do without a fresh command")
-    p.add_argument("--stale-timeout", type=float, default=d.stale_timeout_s, metavar="S",
-                   help="sim time without a fresh command before the stale policy acts")
-    p.add_argument("--max-command-age", type=float, default=d.max_command_age_s, metavar="S",
-                   help="refuse a command answering a sample older than this (sim s; inf: no limit)")
-    p.add_argument("--hover-decay", type=float, default=d.hover_decay_s, metavar="S",
-                   help="stale policy hover: time constant of the decay to hover speed")
-    p.add_argument("--wait-peer", type=float, default=d.wait_peer_s, metavar="S",
-                   help="wall time to wait for a peer HEARTBEAT before step 0 (realtime/freerun: 0 = start at once)")
-    p.add_argument("--out", metavar="DIR",
-                   help="write vehicle.csv, vehicle_summary.json, events.jsonl and telemetry.tlog here")
-    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin this process to CPU N (Linux)")
-    p.add_argument("--controller", help="NAME or NAME:PRESET, recorded with the run; default: the scenario's")
-    p.add_argument("--seed", type=int, help="replace the scenario's seed")
-    p.add_argument("--set", action="append", metavar="PATH=VALUE",
-                   help="override a scenario field before validation, e.g. --set duration_s=5 (YAML value); repeatable")
-    p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
-                   help="accept rotor commands only from this MAVLink system:component (repeatable); "
-                        "default: only from the first MAV_TYPE_ONBOARD_CONTROLLER heard (never a ground station)")
-    add_key_argument(p, "sign everything sent, refuse unsigned, wrongly signed and replayed frames")
-    p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
-
-
-def _sys_comp(text: str) -> tuple[int, int]:
-    """``SYS:COMP`` -> (system id, component id), each 0..255."""
-    parts = text.split(":")
-    try:
-        pair = (int(parts[0]), int(parts[1])) if len(parts) == 2 else None
-    except ValueError:
-        pair = None
-    if pair is None or not all(0 <= v <= 255 for v in pair):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected SYSTEM:COMPONENT, two integers 0..255 (e.g. 1:191)")
-    return pair
-
-
-def add_parser(subparsers: Any) -> None:
-    """Register ``sim`` on the ``aismc-sitl`` subparsers."""
-    p = subparsers.add_parser(
-        "sim", help="run the flight model as a MAVLink vehicle (like PX4/ArduPilot SITL)",
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _add_arguments(p)
-    p.set_defaults(func=cmd_sim)
-
-
-def _error(message: str, code: int) -> int:
-    print(f"aismc-sitl sim: error: {message}", file=sys.stderr, flush=True)
-    return code
-
-
-def cmd_sim(args: argparse.Namespace) -> int:
-    """``aismc-sitl sim``; the exit code. Stdout carries JSON lines only, one object each:
-    ``{"event": "ready", "peer": ...}`` once, ``{"event": "progress", "t_s": .., "steps": ..}`` about once a
-    wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
-    die_with_parent()
-    try:
-        if args.resolved_spec:
-            if args.scenario or args.set:
-                raise ValueError("--resolved-spec replaces SCENARIO and --set; give one or the other")
-            scenario: Any = load_spec(args.resolved_spec)
-            overrides = None
-        elif args.scenario:
-            scenario = args.scenario
-            overrides = dict(parse_override(item) for item in args.set or ())
-        else:
-            raise ValueError("SCENARIO is required (or --resolved-spec FILE)")
-        spec = resolve_spec(scenario, args.controller, args.seed, overrides)
-        options = ServerOptions(
-            url=args.connect, clock=args.clock, speedup=args.speedup, system_id=args.sysid,
-            component_id=args.compid, attitude_rate_hz=args.attitude_rate, rotor_group=args.group,
-            lockstep_timeout_s=args.lockstep_timeout, stale_policy=args.stale_policy,
-            stale_timeout_s=args.stale_timeout, max_command_age_s=args.max_command_age, hover_decay_s=args.hover_decay, wait_peer_s=args.wait_peer,
-            out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
-            allow=tuple(args.allow) if args.allow else None, signing_key=load_key(args.signing_key_file),
-        )
-        warn_if_exposed("aismc-sitl sim", options.url, options.signing_key is not None)
-        if (options.clock or spec.clock) == "realtime" and not spec.link.is_ideal:
-            print("aismc-sitl sim: warning: the scenario's link is not emulated in realtime; run "
-                  "'aismc-sitl relay' between the flight model and the companion", file=sys.stderr, flush=True)
-        result = serve(
-            spec, options,
-            ready=emit,
-            progress=lambda t_s, n: emit({"event": "progress", "t_s": t_s, "steps": n}),
-        )
-    except NoPeerError as exc:
-        return _error(str(exc), EXIT_NO_PEER)
-    except (ScenarioError, EndpointError, ValueError, TypeError, FileNotFoundError, OSError) as exc:  # SigningError too
-        return _error(str(exc), EXIT_BAD_INPUT)
-    end = {"event": "end", "status": result.summary["status"], "message": result.message,
-           "steps": result.summary["steps"], "exit_code": result.exit_code}
-    emit(end)
-    return result.exit_code
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m aismc_sitl.flight_model ARGS`` = ``aismc-sitl sim ARGS``."""
-    parser = argparse.ArgumentParser(
-        prog="aismc-sitl sim", description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return cmd_sim(args)
-    except KeyboardInterrupt:  # before serve() installed its handlers
-        return EXIT_SIGINT
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -79,7 +79,7 @@ from .children import Child, resolve_spawn
 from .signals import StopSignals
 from .companion import main as companion_main
 from .flight_model import ServerOptions
-from .flight_model import main as sim_main
+from .flight_model_cli import main as sim_main
 from .relay import load_link
 from .relay import main as relay_main
 

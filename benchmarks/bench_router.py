@@ -53,7 +53,7 @@ def _run(scenario: Path, clock: str, layout: str, out: Path) -> dict:
         sim_url, comp_url = f"udpout:127.0.0.1:{a}", f"udpin:127.0.0.1:{b}"
     else:
         sim_url, comp_url = f"udpin:127.0.0.1:{a}", f"udpout:127.0.0.1:{a}"
-    sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.flight_model", str(scenario), "--connect", sim_url,
+    sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.flight_model_cli", str(scenario), "--connect", sim_url,
                             "--clock", clock, "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=open(out / "sim.err", "w"))
     comp = subprocess.Popen([sys.executable, "-m", "aismc_sitl.companion", str(scenario), "--connect", comp_url,

@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
 Contract: pure bookkeeping over simulated time, no sockets and no clocks. The flight-model process
-(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:mod:`sitl.linked`) both decide
+(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:func:`sitl.runner.run_linked`) both decide
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is

@@ -108,7 +108,7 @@ def mavproxy(out: Path, master_port: int, outs: tuple[int, ...] = (), console: b
 
 
 def sim(out: Path, port: int, clock: str, duration_s: float, *extra: str) -> Proc:
-    return Proc("sim", [sys.executable, "-m", "aismc_sitl.flight_model", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
+    return Proc("sim", [sys.executable, "-m", "aismc_sitl.flight_model_cli", str(QUICK), "--connect", f"udpout:127.0.0.1:{port}",
                         "--clock", clock, "--set", f"duration_s={duration_s}", "--out", str(out / "sim"), *extra],
                 out)
 
