@@ -14,15 +14,13 @@ policy, files, exit codes) is ``docs/flight-model.md``.
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import signal
 import sys
 import time
-import warnings
 from array import array
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any, Callable
@@ -39,6 +37,7 @@ from mavlink_bridge.vehicle_status import (
     autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
 )
 import aismc_sitl.exits as exits
+from .flight_logs import AGE_COL, SERVER_COLUMNS, CsvColumns, Logs, TlogClock, quantiles, send_frames
 from .signals import StopSignals
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
@@ -53,7 +52,7 @@ from mavlink_bridge.wire import (
 )
 
 from sitl.live_settings import LiveSettings
-from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds
+from sitl.runner import ExitStatus, build_plant, build_sensor, derived_seeds
 from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
@@ -77,17 +76,12 @@ __all__ = [
 ]
 
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
-SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
-    f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
-)
-_AGE_COL = SERVER_COLUMNS.index("cmd_age_s")
 # How the flight model treats the scenario's link (vehicle_summary.json ``link.mode``):
 # ``sim_time``: emulated in simulated time (lockstep, freerun; an ideal link is a zero-cost pass-through);
 # ``none``: not emulated (realtime: the wall-time relay between the processes does it, or nothing does).
 LINK_MODES = ("sim_time", "none")
 _UP_TYPE = "SET_ACTUATOR_CONTROL_TARGET"  # the one message type the up direction carries
 _DOWN_TYPE = "ATTITUDE"  # the message type whose fate is the ``delivered`` column
-_DATAGRAM_MAX_BYTES = 65000  # frames due at one step go out in one datagram below this size (UDP: 65507)
 # time_boot_ms has a 1 ms resolution: above 1 kHz two samples could carry the same time stamp, and a
 # command's time_usec could no longer say which one it answers.
 MAX_ATTITUDE_RATE_HZ = 1000.0
@@ -155,34 +149,6 @@ class ServerOptions:
         """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
         return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
 
-class _CsvColumns(Mapping):
-    """``ServerResult.data`` of a run with ``out_dir``: the columns of ``vehicle.csv``, read (once) when
-    first asked for. The flight model keeps no rows in memory once they are written; the values read
-    back are the logged ones bit for bit (the CSV holds each float's shortest round-trip ``repr``)."""
-
-    def __init__(self, path: Path, columns: tuple[str, ...]):
-        self.path = path
-        self.columns = columns
-        self._data: dict[str, np.ndarray] | None = None
-
-    def _load(self) -> dict[str, np.ndarray]:
-        if self._data is None:
-            with warnings.catch_warnings():  # a run that logged no step: a header only, no data
-                warnings.simplefilter("ignore", UserWarning)
-                arr = np.loadtxt(self.path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(self.columns))
-            self._data = {c: arr[:, i] for i, c in enumerate(self.columns)}
-        return self._data
-
-    def __getitem__(self, key: str) -> np.ndarray:
-        return self._load()[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.columns)
-
-    def __len__(self) -> int:
-        return len(self.columns)
-
-
 @dataclass
 class ServerResult:
     """A finished served run: the logged columns, the summary, the events and how it ended.
@@ -247,130 +213,10 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
     return clock, rate
 
 
-class _TlogClock:
-    """The tlog time stamp source: set per step (sim-timed modes) or the wall clock (realtime)."""
-
-    __slots__ = ("us", "wall")
-
-    def __init__(self) -> None:
-        self.us = 0
-        self.wall = True
-
-    def __call__(self) -> int:
-        return int(time.time() * 1e6) if self.wall else self.us
-
-
-class _Logs:
-    """The files in ``out_dir``: streamed CSV rows, events, summary. All no-ops without ``out_dir``."""
-
-    def __init__(self, out_dir: Path | None, n_cols: int):
-        self.out_dir = out_dir
-        self.n_cols = n_cols
-        self.events: list[dict[str, Any]] = []
-        self.rows_written = 0
-        self._csv: Any = None
-        self._events: Any = None
-        self.files: dict[str, Path] = {}
-        if out_dir is not None:
-            self.files = {
-                "vehicle_csv": out_dir / "vehicle.csv",
-                "summary": out_dir / "vehicle_summary.json",
-                "events": out_dir / "events.jsonl",
-                "tlog": out_dir / "telemetry.tlog",
-            }
-
-    def open(self) -> None:
-        """Create ``out_dir`` and open the streamed files (the Endpoint opens the tlog itself)."""
-        if self.out_dir is not None:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._csv = open(self.files["vehicle_csv"], "w", encoding="ascii")
-            self._csv.write(",".join(SERVER_COLUMNS) + "\n")
-            self._events = open(self.files["events"], "w", encoding="utf-8")
-
-    @property
-    def tlog_path(self) -> Path | None:
-        return self.files.get("tlog")
-
-    def event(self, t_s: float, name: str, detail: Any = None) -> None:
-        entry = {"t_s": t_s, "event": name, "detail": detail}
-        self.events.append(entry)
-        if self._events is not None:
-            self._events.write(json.dumps(entry) + "\n")
-
-    def flush_rows(self, rows: array, ages: array) -> None:
-        """Append the rows logged since the last flush (same text as ``write_timeseries``) and drop them
-        from ``rows``: of a written row only its ``cmd_age_s`` stays in memory, appended to ``ages`` if
-        finite (the summary's quantiles need no more). Without ``out_dir`` nothing is written and ``rows``
-        keeps every row."""
-        if self._csv is None:
-            return
-        nc = self.n_cols
-        n = len(rows) // nc
-        if n:
-            values = rows[: n * nc].tolist()
-            lines = [",".join([repr(v) for v in values[i : i + nc]]) for i in range(0, len(values), nc)]
-            self._csv.write("\n".join(lines) + "\n")
-            finite = math.isfinite
-            ages.extend([a for a in rows[_AGE_COL : n * nc : nc] if finite(a)])
-            del rows[: n * nc]  # the same array object: the step loop holds its bound extend
-            self.rows_written += n
-        self._csv.flush()
-        self._events.flush()
-
-    def write_summary(self, summary: dict[str, Any]) -> None:
-        if self.out_dir is None:
-            return
-        path = self.files["summary"]
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        os.replace(tmp, path)  # a reader never sees half a summary
-
-    def close(self) -> None:
-        for fh in (self._csv, self._events):
-            if fh is not None:
-                fh.close()
-        self._csv = self._events = None
-
-
 # What the emulated link carries (it stores data opaquely; the wire size is passed to ``submit``):
 # down, a tuple ``(frame, sample, usec)``: the MAVLink frame, and for an ATTITUDE frame the step index of
 # its sample and its answer key (``time_boot_ms * 1000``), -1 and -1 for every other message; up, the
 # received SET_ACTUATOR_CONTROL_TARGET message itself (sized by its frame, ``get_msgbuf()``).
-
-
-def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
-    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``).
-
-    The frames keep the sequence numbers they were given when offered to the link
-    (:meth:`Endpoint.frame`), so the receiver's sequence-gap loss detection sees what the link lost.
-    """
-    if len(bufs) > 1 and sum(map(len, bufs)) > _DATAGRAM_MAX_BYTES:  # a backlog of many steps: rare
-        for chunk in _datagram_chunks(bufs):
-            ep.write_frames(chunk)
-        return
-    ep.write_frames(bufs)
-
-
-def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
-    """``bufs`` split, in order, into runs of at most ``_DATAGRAM_MAX_BYTES`` (a larger frame alone)."""
-    chunks: list[list[bytes]] = [[]]
-    size = 0
-    for f in bufs:
-        if size + len(f) > _DATAGRAM_MAX_BYTES and chunks[-1]:
-            chunks.append([])
-            size = 0
-        chunks[-1].append(f)
-        size += len(f)
-    return chunks
-
-
-def _quantiles(values: np.ndarray) -> dict[str, Any]:
-    """n, median, p95, max (and mean) of ``values``; None each when empty."""
-    if not values.size:
-        return {"n": 0, "mean": None, "median": None, "p95": None, "max": None}
-    med, p95 = np.percentile(values, (50, 95))
-    return {"n": int(values.size), "mean": float(values.mean()), "median": float(med), "p95": float(p95),
-            "max": float(values.max())}
 
 
 class _Server:
@@ -387,8 +233,8 @@ class _Server:
         self.system_id, self.component_id, self.rotor_group = options.system_id, options.component_id, options.rotor_group
         self.plant = build_plant(spec)
         self.sensor = build_sensor(spec)
-        self.logs = _Logs(Path(options.out_dir) if options.out_dir is not None else None, len(SERVER_COLUMNS))
-        self.tlog_clock = _TlogClock()
+        self.logs = Logs(Path(options.out_dir) if options.out_dir is not None else None, len(SERVER_COLUMNS))
+        self.tlog_clock = TlogClock()
         self.endpoint = Endpoint(  # our own counters: no pymavlink per-message bookkeeping
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
             bookkeeping=False, signing_key=options.signing_key,
@@ -413,7 +259,7 @@ class _Server:
         self.rows = array("d")
         self.ages = array("d")
         self._next_summary = 0.0  # wall time of the next running summary (_flush)
-        _quantiles(np.zeros(1))  # numpy's first percentile costs ~25 ms (lazy set-up): not in the step loop
+        quantiles(np.zeros(1))  # numpy's first percentile costs ~25 ms (lazy set-up): not in the step loop
         # The scenario's link, emulated in sim time (lockstep, freerun) unless ideal (pass-through).
         link = spec.link
         self.link_mode = "none" if self.clock == "realtime" else "sim_time"
@@ -817,7 +663,7 @@ class _Server:
                             newest = sample
                             want = usec // 1000
                     self.newest_delivered = newest
-                    _send_frames(ep, bufs)
+                    send_frames(ep, bufs)
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
@@ -934,11 +780,11 @@ class _Server:
         stats = dict(self.endpoint.stats)
         bad_by_reason = {k.split(":", 1)[1]: v for k, v in stats.items() if k.startswith("bad_data:")}
         errors = {k: v for k, v in stats.items() if k.startswith(("send_error", "recv_error"))}
-        ages = np.array(self.rows[_AGE_COL :: len(SERVER_COLUMNS)])  # not yet written (all without out_dir)
+        ages = np.array(self.rows[AGE_COL :: len(SERVER_COLUMNS)])  # not yet written (all without out_dir)
         ages = ages[np.isfinite(ages)]
         if self.ages:  # those written before them: every step's, in order (no copy when all are written)
             ages = np.concatenate((np.frombuffer(self.ages), ages)) if ages.size else np.frombuffer(self.ages)
-        age_stats = _quantiles(ages)
+        age_stats = quantiles(ages)
         del ages  # may be a view of self.ages: released before the array grows again
         return {
             "status": status,
@@ -1094,7 +940,7 @@ class _Server:
         summary = self._summary(label, self.message)
         self.logs.write_summary(summary)
         if self.logs.out_dir is not None:  # the rows are in vehicle.csv only: read back when first asked for
-            data: Mapping[str, np.ndarray] = _CsvColumns(self.logs.files["vehicle_csv"], SERVER_COLUMNS)
+            data: Mapping[str, np.ndarray] = CsvColumns(self.logs.files["vehicle_csv"], SERVER_COLUMNS)
         else:
             n = len(self.rows) // len(SERVER_COLUMNS)
             arr = np.frombuffer(self.rows, dtype=float).reshape(n, len(SERVER_COLUMNS)).copy()
