@@ -28,7 +28,7 @@ from .flight_model_cli import add_parser as add_sim
 from .launcher import ChildFailed, recover
 from .plots import have_matplotlib
 from .relay import add_parser as add_relay
-from .sweep import add_parser as add_sweep
+from .sweep_cli import add_parser as add_sweep
 from .montecarlo_cli import add_parser as add_montecarlo
 
 __all__ = ["main"]

@@ -39,7 +39,7 @@ from sitl.montecarlo import (
     montecarlo,
     study_from_mapping,
 )
-from .sweep import SweepProgress, _fmt_duration
+from .sweep_cli import SweepProgress, _fmt_duration
 
 __all__ = ["add_parser", "cmd_montecarlo", "write_study", "MonteCarloProgress"]
 

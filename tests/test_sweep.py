@@ -25,17 +25,16 @@ import pytest
 from sitl.errors import ScenarioError
 from aismc_sitl.sweep import (
     LOSS_RATE_PATH,
-    SweepProgress,
     SweepSpec,
     csv_columns,
     expand,
     load_sweep,
-    parse_axis,
     point_overrides,
     replay_argv,
     run_point,
     run_sweep,
 )
+from aismc_sitl.sweep_cli import SweepProgress, parse_axis
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
@@ -119,7 +118,7 @@ def test_loss_rate_above_zero_also_sets_the_loss_kind():
 
 def test_cli_shorthands_and_axes_parse_into_the_spec(tmp_path):
     from aismc_sitl.cli import build_parser
-    from aismc_sitl.sweep import spec_from_args
+    from aismc_sitl.sweep_cli import spec_from_args
 
     args = build_parser().parse_args([
         "sweep", str(QUICK), "--latency-ms", "0", "10", "80", "--loss", "0", "0.2", "--axis",
