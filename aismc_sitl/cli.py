@@ -22,7 +22,7 @@ from sitl.scenario import parse_override
 
 import aismc_sitl.exits as exits
 from .api import run_scenario
-from .companion import add_parser as add_companion
+from .companion_cli import add_parser as add_companion
 from .compare import DEFAULT_CONTROLLERS, compare, format_details, format_table_ii
 from .flight_model_cli import add_parser as add_sim
 from .launcher import ChildFailed, recover

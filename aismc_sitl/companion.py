@@ -52,20 +52,18 @@ second), ``companion_summary.json`` (link statistics, the gains record and how t
 
 from __future__ import annotations
 
-import argparse
 import dataclasses
 import enum
 import json
 import math
 import os
-import pickle
 import select
 import signal
 import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence, TextIO
+from typing import Any, Callable, TextIO
 
 from pymavlink import mavutil
 
@@ -73,15 +71,14 @@ from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
 from mavlink_bridge.client_side import CompanionClients  # issue 13: parameters (gains), commands, internals, tlog clock
-from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
+from mavlink_bridge.sequence import DUPLICATE as _DUPLICATE
+from mavlink_bridge.sequence import NEW as _NEW
+from mavlink_bridge.sequence import SeqTracker
+from mavlink_bridge.endpoint import Endpoint, profile_from_env
 from mavlink_bridge.wire import COMPANION_COMPONENT, DEFAULT_ROTOR_GROUP, attitude_from_fields, euler_from_quaternion_wxyz, rpm_to_controls, s_to_usec
-from mavlink_bridge.events import emit
-from mavlink_bridge.signing import add_key_argument, load_key
 import aismc_sitl.exits as exits
-from .signals import StopSignals, die_with_parent
-from sitl.errors import ScenarioError
-from sitl.runner import build_control_stack, load_spec, resolve_spec
-from sitl.scenario import default_vehicle_path, parse_override, scenario_from_mapping
+from .signals import StopSignals
+from sitl.runner import build_control_stack
 from sitl.spec import ScenarioSpec
 
 __all__ = [
@@ -96,8 +93,6 @@ __all__ = [
     "SUMMARY_NAME",
     "TLOG_NAME",
     "run_companion",
-    "add_parser",
-    "main",
 ]
 
 CSV_NAME = "companion.csv"
@@ -113,7 +108,6 @@ _TICK_PERIOD_S = 1.0  # wall seconds between CSV flushes and --verbose lines
 _ML = mavutil.mavlink
 _POWEROFF = _ML.MAV_STATE_POWEROFF
 _ATTITUDE_IGNORE = _ML.ATTITUDE_TARGET_TYPEMASK_ATTITUDE_IGNORE
-_NEW, _DUPLICATE, _LATE = 0, 1, 2
 _MSG_HEARTBEAT = _ML.MAVLINK_MSG_ID_HEARTBEAT
 _MSG_ATTITUDE = _ML.MAVLINK_MSG_ID_ATTITUDE
 _MSG_SET_ATTITUDE_TARGET = _ML.MAVLINK_MSG_ID_SET_ATTITUDE_TARGET
@@ -262,76 +256,6 @@ class CompanionResult:
         return self.exit.exit_code
 
 
-RESYNC_SILENCE_S = 0.25  # a source silent this long has no frames "in flight" to arrive late any more
-
-
-class _SeqTracker:
-    """MAVLink sequence numbers of one (system, component): duplicates, losses, late arrivals.
-
-    ``seen[s]`` says whether ``s`` arrived during the last lap of 256; a step forward of ``d`` (1..127)
-    marks the ``d - 1`` numbers jumped over as lost and unseen, a step back finds the number either seen
-    (a duplicate) or jumped over (a late message: no longer lost, counted reordered).
-
-    After a silence of ``RESYNC_SILENCE_S`` or more (an outage, a frozen peer) a step "back" of 128..255 is
-    not a late or repeated frame (a reordering window is milliseconds) but a jump forward over an unknown
-    number of laps: it counts ``d - 1`` lost, a lower bound, and the lap starts afresh (``resyncs``). Rates
-    cannot settle the laps: a lockstep vehicle is silent while it waits, without losing anything. ``t`` is
-    the arrival time (monotonic s) of the newest frame.
-    """
-
-    __slots__ = ("last", "seen", "received", "lost", "duplicates", "reordered", "resyncs", "t")
-
-    def __init__(self, seq: int, now: float = 0.0):
-        self.last = seq
-        self.seen = bytearray(256)
-        self.seen[seq] = 1
-        self.received = 1
-        self.lost = self.duplicates = self.reordered = self.resyncs = 0
-        self.t = now
-
-    def check(self, seq: int, now: float = 0.0) -> int:
-        self.received += 1
-        d = (seq - self.last) & 255
-        seen = self.seen
-        silence = now - self.t
-        self.t = now
-        if d >= 128 and silence >= RESYNC_SILENCE_S:
-            self.lost += d - 1
-            self.resyncs += 1
-            self.seen = bytearray(256)
-            self.seen[seq] = 1
-            self.last = seq
-            return _NEW
-        if d == 1:
-            seen[seq] = 1
-            self.last = seq
-            return _NEW
-        if d == 0:
-            self.duplicates += 1
-            return _DUPLICATE
-        if d < 128:
-            self.lost += d - 1
-            last = self.last
-            for k in range(1, d):
-                seen[(last + k) & 255] = 0
-            seen[seq] = 1
-            self.last = seq
-            return _NEW
-        if seen[seq]:
-            self.duplicates += 1
-            return _DUPLICATE
-        seen[seq] = 1
-        self.lost -= 1
-        self.reordered += 1
-        return _LATE
-
-    def as_dict(self) -> dict[str, int]:
-        return {"received": self.received, "lost_by_seq": self.lost, "duplicates": self.duplicates,
-                "reordered": self.reordered, "resyncs": self.resyncs}
-
-
-
-
 def _telemetry_values(controller: Any) -> Callable[[], tuple]:
     """The controller's ``telemetry_values()`` (the values of ``telemetry()`` without the dict), or the dict's values."""
     fast = getattr(controller, "telemetry_values", None)
@@ -376,7 +300,7 @@ class _Companion:
         self.stack = stack
         self.signal_eval = stack.reference  # the scenario's reference, t_s -> AttitudeReference
         self.stats = LinkStats()
-        self.trackers: dict[tuple[int, int], _SeqTracker] = {}
+        self.trackers: dict[tuple[int, int], SeqTracker] = {}
         self.vehicle: dict[str, int] | None = None  # the vehicle's latest HEARTBEAT
         self.other_heartbeats: set[tuple[int, int]] = set()
         self.heard = False
@@ -645,7 +569,7 @@ class _Companion:
                 seq = h.seq
                 tr = trackers.get(key)
                 if tr is None:
-                    trackers[key] = _SeqTracker(seq, now)
+                    trackers[key] = SeqTracker(seq, now)
                     status = _NEW
                 elif (seq - tr.last) & 255 == 1 and now == tr.t:  # in order, same poll: check(), inline
                     tr.received += 1
@@ -833,118 +757,3 @@ def run_companion(
             summary["files"] = {k: p.name for k, p in files.items()}
             files["summary"].write_text(json.dumps(summary, indent=2) + "\n")
     return CompanionResult(exit_, summary["message"], comp.stats, summary, out_dir, files)
-
-
-# --------------------------------------------------------------------------------------------------
-# Command line
-
-
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    p.add_argument("scenario", nargs="?",
-                   help="scenario YAML whose controller and reference to run; default: a zero reference and "
-                        "the built-in vehicle paper-quad with the aismc controller")
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string of the vehicle link, e.g. udpout:127.0.0.1:14560")
-    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, smc, smc_bl, stsmc); default: the scenario's")
-    p.add_argument("--seed", type=int, help="replace the scenario's seed")
-    p.add_argument("--set", action="append", metavar="PATH=VALUE",
-                   help="override a scenario field before validation (YAML value); repeatable")
-    p.add_argument("--resolved-spec", metavar="FILE",
-                   help="internal (the launcher): a resolved scenario saved by sitl.runner.save_spec; "
-                        "replaces SCENARIO, --controller, --seed and --set")
-    p.add_argument("--sysid", type=int, default=_DEFAULTS["system_id"], help="our MAVLink system id (the vehicle's, as an onboard computer)")
-    p.add_argument("--compid", type=int, default=_DEFAULTS["component_id"], help="our MAVLink component id")
-    p.add_argument("--target-system", type=int, default=_DEFAULTS["target_system"], help="system id of the vehicle")
-    p.add_argument("--target-component", type=int, default=_DEFAULTS["target_component"], help="component id of the vehicle")
-    p.add_argument("--group", type=int, default=_DEFAULTS["rotor_group"], help="SET_ACTUATOR_CONTROL_TARGET.group_mlx")
-    p.add_argument("--heartbeat-timeout", type=float, default=_DEFAULTS["heartbeat_timeout_s"], metavar="S",
-                   help="wall seconds to wait for the vehicle's HEARTBEAT (exit 3 after)")
-    p.add_argument("--vehicle-timeout", type=float, default=_DEFAULTS["vehicle_timeout_s"], metavar="S",
-                   help="wall seconds of silence from the vehicle after which the run fails (exit 4)")
-    p.add_argument("--live-reference", action="store_true",
-                   help="start in live mode: the reference is only SET_ATTITUDE_TARGET")
-    p.add_argument("--command-filter-bandwidth", type=float, default=_DEFAULTS["command_filter_bandwidth_rad_s"], metavar="RAD_S",
-                   help="bandwidth of the filter that smooths live setpoints, rad/s")
-    p.add_argument("--verbose", action="store_true", help="loop statistics on stderr once a second")
-    CompanionClients.add_arguments(p)  # issue 13: --internals, --internals-rate
-    p.add_argument("--out", metavar="DIR", help=f"write {CSV_NAME}, {SUMMARY_NAME} and {TLOG_NAME} here")
-    p.add_argument("--cpu", type=int, help="pin the process to this CPU (Linux)")
-    add_key_argument(p, "sign what we send, refuse unsigned, wrongly signed and replayed frames")
-
-
-def add_parser(subparsers: Any) -> None:
-    """Register ``companion`` on the ``aismc-sitl`` subparsers; its ``func`` returns the exit code."""
-    p = subparsers.add_parser(
-        "companion", help="run a controller as a MAVLink companion of a flight model",
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _add_arguments(p)
-    p.set_defaults(func=cmd_companion)
-
-
-def spec_from_args(args: argparse.Namespace) -> ScenarioSpec:
-    """The :class:`~sitl.spec.ScenarioSpec` the arguments name (raises ScenarioError / ValueError)."""
-
-    if args.resolved_spec:
-        given = [name for name, val in (("SCENARIO", args.scenario), ("--controller", args.controller),
-                                         ("--seed", args.seed), ("--set", args.set)) if val is not None]
-        if given:
-            raise ValueError(f"--resolved-spec replaces {', '.join(given)}; give one or the other")
-        return load_spec(args.resolved_spec)
-    overrides = dict(parse_override(item) for item in args.set or ())
-    if args.scenario:
-        return resolve_spec(args.scenario, args.controller, args.seed, overrides)
-    data = {"name": "companion", "vehicle": str(default_vehicle_path()), "controller": {"name": "aismc", "preset": "paper"}}
-    spec = scenario_from_mapping(data, "<companion default: zero reference>", Path.cwd(), overrides)
-    return resolve_spec(spec, args.controller, args.seed, None)
-
-
-def cmd_companion(args: argparse.Namespace) -> int:
-
-    die_with_parent()
-
-    def fail(code: int, message: str) -> int:
-        print(f"{_PROG}: error: {message}", file=sys.stderr, flush=True)
-        return code
-
-    try:
-        spec = spec_from_args(args)
-        options = CompanionOptions(
-            url=args.connect, system_id=args.sysid, component_id=args.compid, target_system=args.target_system,
-            target_component=args.target_component, rotor_group=args.group,
-            heartbeat_timeout_s=args.heartbeat_timeout, vehicle_timeout_s=args.vehicle_timeout,
-            command_filter_bandwidth_rad_s=args.command_filter_bandwidth, live_reference=args.live_reference,
-            verbose=args.verbose, out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
-            signing_key=load_key(args.signing_key_file),
-            internals=args.internals, internals_rate_hz=args.internals_rate,  # issue 13
-        )
-        warn_if_exposed(_PROG, options.url, options.signing_key is not None)
-    except (ScenarioError, ValueError, TypeError, OSError, EOFError, pickle.UnpicklingError) as exc:  # SigningError too
-        return fail(EXIT_BAD_INPUT, str(exc))
-
-    def ready(event: dict[str, Any]) -> None:
-        emit(event)
-
-    try:
-        result = run_companion(spec, options, ready)
-    except EndpointError as exc:
-        return fail(EXIT_BAD_INPUT, str(exc))
-    except CompanionError as exc:  # HeartbeatTimeout, --cpu
-        return fail(exc.exit_code, str(exc))
-    if result.exit_code not in (0, 130):
-        fail(result.exit_code, result.message)
-    emit({"event": "exit", "exit": result.exit.name.lower(), "exit_code": result.exit_code,
-          "message": result.message})
-    return result.exit_code
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m aismc_sitl.companion --connect URL [SCENARIO] ...``: the subcommand on its own."""
-    parser = argparse.ArgumentParser(prog=_PROG, description=__doc__.splitlines()[0],
-                                     formatter_class=argparse.ArgumentDefaultsHelpFormatter)
-    _add_arguments(parser)
-    return cmd_companion(parser.parse_args(argv))
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

@@ -77,7 +77,7 @@ from sitl.spec import ScenarioSpec
 
 from .children import Child, resolve_spawn
 from .signals import StopSignals
-from .companion import main as companion_main
+from .companion_cli import main as companion_main
 from .flight_model import ServerOptions
 from .flight_model_cli import main as sim_main
 from .relay import load_link

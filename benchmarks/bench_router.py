@@ -56,7 +56,7 @@ def _run(scenario: Path, clock: str, layout: str, out: Path) -> dict:
     sim = subprocess.Popen([sys.executable, "-m", "aismc_sitl.flight_model_cli", str(scenario), "--connect", sim_url,
                             "--clock", clock, "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                            stderr=open(out / "sim.err", "w"))
-    comp = subprocess.Popen([sys.executable, "-m", "aismc_sitl.companion", str(scenario), "--connect", comp_url,
+    comp = subprocess.Popen([sys.executable, "-m", "aismc_sitl.companion_cli", str(scenario), "--connect", comp_url,
                              "--out", str(out)], cwd=REPO, stdout=subprocess.DEVNULL,
                             stderr=open(out / "companion.err", "w"))
     sim.wait()

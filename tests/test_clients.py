@@ -114,7 +114,7 @@ def sim(out: Path, port: int, clock: str, duration_s: float, *extra: str) -> Pro
 
 
 def companion(out: Path, port: int, *extra: str) -> Proc:
-    return Proc("companion", [sys.executable, "-m", "aismc_sitl.companion", str(QUICK), "--connect",
+    return Proc("companion", [sys.executable, "-m", "aismc_sitl.companion_cli", str(QUICK), "--connect",
                               f"udpin:127.0.0.1:{port}", "--out", str(out / "companion"), *extra], out)
 
 

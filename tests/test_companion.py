@@ -33,7 +33,7 @@ pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
-COMPANION = "import sys; from aismc_sitl.companion import main; sys.exit(main(sys.argv[1:]))"
+COMPANION = "import sys; from aismc_sitl.companion_cli import main; sys.exit(main(sys.argv[1:]))"
 ML = mavutil.mavlink
 
 
@@ -337,7 +337,7 @@ def test_bad_url_or_busy_port_exits_2(url, expected):
 
 # -- sequence numbers ---------------------------------------------------------------------------------------
 def test_seq_tracker_counts_losses_duplicates_and_late_frames():
-    from aismc_sitl.companion import _DUPLICATE, _LATE, _NEW, _SeqTracker
+    from mavlink_bridge.sequence import DUPLICATE as _DUPLICATE, LATE as _LATE, NEW as _NEW, SeqTracker as _SeqTracker
 
     tr = _SeqTracker(250, now=0.0)
     assert [tr.check(s, 0.01) for s in (251, 255, 253, 253, 0)] == [_NEW, _NEW, _LATE, _DUPLICATE, _NEW]
@@ -347,7 +347,7 @@ def test_seq_tracker_counts_losses_duplicates_and_late_frames():
 def test_seq_tracker_after_an_outage_counts_a_jump_not_a_late_frame():
     """200 frames lost in a 2 s outage move seq on by 201, which without the silence would read as a step
     back of 55: a late or repeated frame."""
-    from aismc_sitl.companion import _NEW, _SeqTracker
+    from mavlink_bridge.sequence import NEW as _NEW, SeqTracker as _SeqTracker
 
     tr = _SeqTracker(0, now=0.0)
     t = 0.0
@@ -361,7 +361,7 @@ def test_seq_tracker_after_an_outage_counts_a_jump_not_a_late_frame():
 
 
 def test_seq_tracker_without_silence_still_reads_a_step_back_as_late():
-    from aismc_sitl.companion import _LATE, _SeqTracker
+    from mavlink_bridge.sequence import LATE as _LATE, SeqTracker as _SeqTracker
 
     tr = _SeqTracker(10, now=0.0)
     tr.check(12, 0.001)  # 11 lost ...
