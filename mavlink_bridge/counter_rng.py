@@ -4,8 +4,12 @@ Contract: ``uniform(seed, stream, counter)`` is a float in [0, 1) and ``normal(s
 standard normal variate, for integer ``seed`` (any Python int, reduced mod 2**64), a small integer
 ``stream`` (one of the ``STREAM_*`` constants) and a non-negative integer ``counter`` (< 2**56). The
 batched forms take numpy arrays (``seed`` and ``counter`` broadcast, uint64) and return float64 arrays;
-the scalar forms return floats and give the same bits as the batched ones (they run the same numpy code
-on one element). No state, no global random state: a draw never depends on how many draws came before,
+the scalar forms return floats and give the same bits as the batched ones. The scalar hash is plain
+Python integer arithmetic (exact, so the same bits as numpy's uint64 arithmetic, and about 20 times
+faster than numpy on one element); the transcendental part of a normal (``log1p``, ``cos``) stays numpy
+on an array, because numpy's vectorised ``log1p`` is not libm's (it differs in the last bit for some
+inputs on AVX-512 machines). Per-step callers precompute the key once (:func:`key`) and draw with
+:func:`uniform_at` and :func:`normals_at`. No state, no global random state: a draw never depends on how many draws came before,
 on how the vehicles of a batch are grouped, or on the process it runs in.
 
 Generator: SplitMix64 (Steele, Lea and Flood, OOPSLA 2014), which is counter-based by construction: its
@@ -26,6 +30,9 @@ __all__ = [
     "STREAM_PARAMETERS",
     "STREAM_SAMPLE_SEED",
     "counter",
+    "key",
+    "uniform_at",
+    "normals_at",
     "uniform",
     "normal",
     "uniform_array",
@@ -92,11 +99,53 @@ def normal_array(seed: int | np.ndarray, stream: int, ctr: int | np.ndarray) -> 
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(_TWO_PI * u2)
 
 
+# The same constants as Python ints, for the scalar forms.
+_G, _P1, _P2, _K = int(_GAMMA), int(_M1), int(_M2), int(_STREAM_K)
+
+
+def _mix64_int(z: int) -> int:
+    z = ((z ^ (z >> 30)) * _P1) & _MASK
+    z = ((z ^ (z >> 27)) * _P2) & _MASK
+    return z ^ (z >> 31)
+
+
+def key(seed: int, stream: int) -> int:
+    """The generator's key for ``(seed, stream)`` as a Python int (what :func:`uniform_at` takes)."""
+    return _mix64_int(_mix64_int(int(seed) & _MASK) ^ ((stream * _K) & _MASK))
+
+
+def uniform_at(k: int, ctr: int) -> float:
+    """The uniform at counter ``ctr`` of the key ``k`` (:func:`key`): :func:`uniform_array`'s bits, in pure
+    Python (a few hundred ns)."""
+    z = (k + _G * (ctr + 1)) & _MASK
+    z = ((z ^ (z >> 30)) * _P1) & _MASK
+    z = ((z ^ (z >> 27)) * _P2) & _MASK
+    return ((z ^ (z >> 31)) >> 11) * _TO_UNIT
+
+
+_log1p, _sqrt, _cos, _asarray = np.log1p, np.sqrt, np.cos, np.asarray
+
+
+def normals_at(k: int, ctr: int, n: int) -> list[float]:
+    """The ``n`` standard normals at counters ``ctr .. ctr + n - 1`` of the key ``k``: :func:`normal_array`'s
+    bits (the uniforms in Python, as :func:`uniform_at` inlined, then Box-Muller on one numpy array)."""
+    u = []
+    z0 = k + _G * (2 * ctr + 1)
+    for _ in range(2 * n):  # counters 2 ctr, 2 ctr + 1, ...: u1 of each normal, then its u2
+        z = z0 & _MASK
+        z = ((z ^ (z >> 30)) * _P1) & _MASK
+        z = ((z ^ (z >> 27)) * _P2) & _MASK
+        u.append(((z ^ (z >> 31)) >> 11) * _TO_UNIT)
+        z0 += _G
+    a = _asarray(u)
+    return (_sqrt(-2.0 * _log1p(-a[0::2])) * _cos(_TWO_PI * a[1::2])).tolist()
+
+
 def uniform(seed: int, stream: int, ctr: int) -> float:
     """:func:`uniform_array` for one draw, as a float (the same bits)."""
-    return float(uniform_array(seed, stream, np.array([ctr], dtype=np.uint64))[0])
+    return uniform_at(key(seed, stream), int(ctr))
 
 
 def normal(seed: int, stream: int, ctr: int) -> float:
     """:func:`normal_array` for one draw, as a float (the same bits)."""
-    return float(normal_array(seed, stream, np.array([ctr], dtype=np.uint64))[0])
+    return normals_at(key(seed, stream), int(ctr), 1)[0]

@@ -5,22 +5,30 @@ Gaussian noise of :class:`~sitl.spec.SensorNoiseSpec` (angles in rad, rates in r
 yaw wrapped to (-pi, pi] (:func:`controller.kinematics.wrap_pi`) as a real attitude estimate reports it;
 the plant's true yaw may be unwrapped. A non-finite state passes through unchanged apart from the noise.
 
-The noise comes from the sensor's own ``random.Random(seed)``, so it does not depend on, or disturb, any
-other random stream. Draws per call are fixed by the spec: three if ``angle_std_rad > 0``, three more if
-``rate_std_rad_s > 0``, none otherwise, so the same seed and spec always give the same sequence.
+The noise is a pure function of (seed, step, component): the ``n``-th call of :meth:`Sensor.measure`
+(from 0, or from :meth:`Sensor.reset`) is step ``n`` (the loops call it once per control step ``k``), and
+its six standard normals are :func:`mavlink_bridge.counter_rng.normal_array` of the sensor's seed
+(``derived_seeds(seed)[1]``), stream ``STREAM_SENSOR`` and counters ``n * 6 + component`` (roll, pitch,
+yaw, p, q, r), scaled by the component's std: exactly the batched sensor's draws
+(:func:`sitl.batch.sensor.scalar_noise`), so a batch vehicle and its scalar replay measure the same
+numbers. No ``random`` state: it does not depend on, or disturb, any other stream. Measured component =
+(true + bias) + (0.0 + std * z), the batch's order of operations; all six are drawn when either std is
+positive, none when both are zero.
 """
 
 from __future__ import annotations
 
 import math
-import random
 
 from controller.kinematics import wrap_pi
 from controller.types import Attitude
+from mavlink_bridge.counter_rng import STREAM_SENSOR, key, normals_at
 
 from .spec import SensorNoiseSpec
 
-__all__ = ["Sensor"]
+__all__ = ["Sensor", "SENSOR_WIDTH"]
+
+SENSOR_WIDTH = 6  # counters per step: one per measured component (the batch's layout)
 
 _PI = math.pi
 _new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
@@ -42,11 +50,13 @@ class Sensor:
         self._rate_std = float(spec.rate_std_rad_s)
         self._angle_bias = tuple(float(b) for b in spec.angle_bias_rad)
         self._rate_bias = tuple(float(b) for b in spec.rate_bias_rad_s)
-        self._rng = random.Random(seed)
+        self._noisy = self._angle_std > 0.0 or self._rate_std > 0.0
+        self._key = key(seed, STREAM_SENSOR)
+        self._step = 0
 
     def reset(self) -> None:
-        """Restart the noise sequence from the seed."""
-        self._rng = random.Random(self.seed)
+        """Restart the noise sequence from the seed (the next call is step 0)."""
+        self._step = 0
 
     def measure(self, state: Attitude) -> Attitude:
         """Measured attitude for the true ``state`` (rad, rad/s)."""
@@ -62,17 +72,16 @@ class Sensor:
             p += b_p
             q += b_q
             r += b_r
-            gauss = self._rng.gauss
-            std = self._angle_std
-            if std > 0.0:
-                roll += gauss(0.0, std)
-                pitch += gauss(0.0, std)
-                yaw += gauss(0.0, std)
-            std = self._rate_std
-            if std > 0.0:
-                p += gauss(0.0, std)
-                q += gauss(0.0, std)
-                r += gauss(0.0, std)
+            if self._noisy:
+                z = normals_at(self._key, self._step * SENSOR_WIDTH, SENSOR_WIDTH)
+                sa, sr = self._angle_std, self._rate_std
+                roll += 0.0 + sa * z[0]
+                pitch += 0.0 + sa * z[1]
+                yaw += 0.0 + sa * z[2]
+                p += 0.0 + sr * z[3]
+                q += 0.0 + sr * z[4]
+                r += 0.0 + sr * z[5]
+        self._step += 1
         if not -_PI < yaw <= _PI and math.isfinite(yaw):  # a non-finite (diverged) yaw passes through
             yaw = wrap_pi(yaw)
         return _new_tuple(Attitude, (roll, pitch, yaw, p, q, r))
