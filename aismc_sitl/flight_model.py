@@ -156,7 +156,7 @@ import numpy as np
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
 import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
@@ -538,8 +538,8 @@ class _Server:
         seeds = derived_seeds(spec.seed)
         self.seed_up, self.seed_down = int(seeds[2]), int(seeds[3])
         emulate = self.link_mode == "sim_time" and not link.is_ideal
-        self.down: LinkDirection | None = LinkDirection(link.down, self.seed_down) if emulate else None
-        self.up: LinkDirection | None = LinkDirection(link.up, self.seed_up) if emulate else None
+        self.down: LinkDirection | None = LinkDirection(link.down, self.seed_down, stream=LINK_STREAMS["down"]) if emulate else None
+        self.up: LinkDirection | None = LinkDirection(link.up, self.seed_up, stream=LINK_STREAMS["up"]) if emulate else None
         self.newest_delivered = -1  # emulated link: newest sample whose ATTITUDE reached the socket
         self.rx_new = False  # emulated link: a command reached the socket since the last step
         self.rx_usec = -1  # ... and the last one's time_usec (its sample is looked up only when free-running)

@@ -63,7 +63,7 @@ from pymavlink import mavutil
 
 from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
-from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
 from mavlink_bridge.link_spec import PRESETS, DirectionSpec, LinkSpec, link_to_dict
 import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
@@ -255,7 +255,7 @@ class _Path:
         self.dst = dst
         self.spec = spec
         self.seed = seed
-        self.link = LinkDirection(spec, seed)
+        self.link = LinkDirection(spec, seed, stream=LINK_STREAMS[name])
         self.received = 0  # valid frames read from src (= offered to the link)
         self.written = 0  # frames handed to dst's socket
         self.datagrams = 0

@@ -309,7 +309,7 @@ def _spec_from_overrides(impaired: dict[str, Any]) -> Any:
 
 
 def bench_link_micro(impaired: dict[str, Any], n: int = MICRO_MESSAGES) -> dict[str, Any]:
-    from mavlink_bridge.link import LinkDirection
+    from mavlink_bridge.link import LINK_STREAMS, LinkDirection
     from mavlink_bridge.link_spec import DirectionSpec
 
     specs = {"ideal": DirectionSpec(), "impaired": _spec_from_overrides(impaired)}
@@ -318,7 +318,7 @@ def bench_link_micro(impaired: dict[str, Any], n: int = MICRO_MESSAGES) -> dict[
     for name, spec in specs.items():
         best = float("inf")
         for _ in range(MICRO_ROUNDS):
-            d = LinkDirection(spec, 1)
+            d = LinkDirection(spec, 1, stream=LINK_STREAMS["down"])
             submit, pop_due = d.submit, d.pop_due
             t0 = time.perf_counter()
             for k in range(n):
@@ -332,7 +332,7 @@ def bench_link_micro(impaired: dict[str, Any], n: int = MICRO_MESSAGES) -> dict[
         steps = n // 3
         best_step = float("inf")
         for _ in range(MICRO_ROUNDS):
-            down, up = LinkDirection(spec, 1), LinkDirection(spec, 2)
+            down, up = LinkDirection(spec, 1, stream=LINK_STREAMS["down"]), LinkDirection(spec, 2, stream=LINK_STREAMS["up"])
             dsub, dpop, usub, upop = down.submit, down.pop_due, up.submit, up.pop_due
             t0 = time.perf_counter()
             for k in range(steps):

@@ -20,13 +20,18 @@ The message's *channel* is ``spec.per_message[msg_type]`` when the type has an e
 direction's own spec; each channel has its own loss-chain state and its own in-order clock, and all the
 channels of a direction share its one random stream and its one serial line.
 
-1. **Random draws**, always all of them and always in this order, whatever the message's fate, one
-   ``random.Random(seed)`` stream per direction: (a) loss: one ``random()`` if the channel's loss model
-   is active; (b) jitter: one variate if its jitter is active; (c) reorder: one ``random()`` if
-   ``reorder_p > 0``; (d) duplicate: one ``random()`` if ``duplicate_p > 0``, then (e) the copy's jitter
-   variate if both duplication and jitter are active. The stream position after ``n`` messages
-   therefore depends only on the channels of those ``n`` messages, and the fates only on the seed and
-   the offered sequence (times, sizes, types); never on when or how often :meth:`pop_due` is called.
+1. **Random draws**, a pure function of (seed, stream, message ordinal, slot): the ``n``-th message
+   offered to the direction (from 0, every message whatever its channel or fate) draws the uniforms
+   :func:`mavlink_bridge.counter_rng.uniform_at` of the direction's key (its seed and stream,
+   ``STREAM_LINK_DOWN`` or ``STREAM_LINK_UP``) at counter ``n * LINK_WIDTH + slot``: slot 0 loss (if the
+   channel's loss model is active), 1 jitter (if its jitter is active), 2 reorder (if ``reorder_p > 0``),
+   3 duplicate (if ``duplicate_p > 0``), 4 the copy's jitter (if both duplication and jitter are active);
+   5..7 are reserved. Always all of them, in this order, whatever the message's fate; a jitter variate is
+   one uniform by inversion (uniform: ``u * width``; truncated normal: its quantile; Pareto:
+   ``scale ((1 - u)^(-1/shape) - 1)``). This is the batched engine's layout (:mod:`sitl.batch.link`), so
+   a batch vehicle and its scalar replay draw the same numbers. The fates depend only on the seed, the
+   stream and the offered sequence (times, sizes, types); never on when or how often :meth:`pop_due` is
+   called, nor on any other draw.
 2. **Outage**: offered at ``t`` with ``t_start <= t < t_end`` for one of ``outages`` -> lost
    (``lost_outage``).
 3. **Serial line** (``baud`` set): 8N1 framing, a message of ``n`` bytes occupies the line for
@@ -64,11 +69,13 @@ from __future__ import annotations
 
 import heapq
 import math
-import random
 from array import array
 from collections import deque
 from typing import Any, Callable
 
+import numpy as np
+
+from .counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, key, uniform_at
 from .link_spec import (
     BITS_PER_BYTE,
     DirectionSpec,
@@ -80,7 +87,14 @@ from .link_spec import (
     _us,
 )
 
-__all__ = ["LinkDirection", "direction_summary", "STAT_KEYS"]
+__all__ = ["LinkDirection", "direction_summary", "STAT_KEYS", "LINK_WIDTH", "LINK_STREAMS"]
+
+#: Counters per offered message: slot 0 loss, 1 jitter, 2 reorder, 3 duplicate, 4 the copy's jitter, 5..7 reserved.
+LINK_WIDTH = 8
+_SLOT_JITTER, _SLOT_REORDER, _SLOT_DUPLICATE, _SLOT_COPY_JITTER = 1, 2, 3, 4  # loss: slot 0
+#: The stream of each direction (vehicle -> companion is down, companion -> vehicle is up).
+LINK_STREAMS = {"down": STREAM_LINK_DOWN, "up": STREAM_LINK_UP}
+_PARETO_MAX_US = 2.0**62  # the batch's bound on a Pareto draw (us): past it, 146 000 years
 
 # --------------------------------------------------------------------------------------------------
 # The running model
@@ -118,18 +132,26 @@ def _fifo_delivery(spec: DirectionSpec) -> bool:
     return all(c.jitter.is_none for c in channels) and len({_us(c.latency_s) for c in channels}) == 1
 
 
-def _jitter_sampler(jitter: JitterSpec) -> Callable[[random.Random], int] | None:
-    """A function drawing one extra delay in whole microseconds (one variate), or None when inactive."""
+def _jitter_sampler(jitter: JitterSpec) -> Callable[[float], int] | None:
+    """A function of one uniform ``u`` in [0, 1) giving the extra delay in whole microseconds (by inversion,
+    as the batch computes it), or None when inactive."""
     if jitter.is_none:
         return None
     if jitter.kind == "uniform":
         width_us = jitter.width_s * _US_PER_S
-        return lambda rng: round(rng.random() * width_us)
+        return lambda u: round(u * width_us)
     if jitter.kind == "truncated_normal":
         mean, std = jitter.mean_s, jitter.std_s
-        return lambda rng: round(_truncnorm_from_uniform(mean, std, rng.random()) * _US_PER_S)
-    scale_us, shape = jitter.scale_s * _US_PER_S, jitter.shape
-    return lambda rng: round(scale_us * (rng.paretovariate(shape) - 1.0))
+        return lambda u: round(_truncnorm_from_uniform(mean, std, u) * _US_PER_S)
+    scale_us, exponent = jitter.scale_s * _US_PER_S, -1.0 / jitter.shape
+    power = np.power
+
+    def pareto(u: float) -> int:
+        # numpy's power on an array, as the batch: its vectorised pow may differ from libm's in the last bit.
+        x = power(np.array([1.0 - u]), exponent)[0]
+        return round(min(scale_us * (float(x) - 1.0), _PARETO_MAX_US))
+
+    return pareto
 
 
 class _Channel:
@@ -261,20 +283,27 @@ class LinkDirection:
     spec : DirectionSpec
         What the direction does (see the module docstring for the pipeline and the draw order).
     seed : int
-        Seed of this direction's one ``random.Random`` stream (the runner derives it:
-        ``derived_seeds(seed)[2]`` for up, ``[3]`` for down).
+        Seed of this direction's draws (the runner derives it: ``derived_seeds(seed)[2]`` for up, ``[3]``
+        for down).
+    stream : int, keyword-only
+        The direction's counter-generator stream: ``LINK_STREAMS["down"]`` (vehicle -> companion) or
+        ``LINK_STREAMS["up"]``; with the seed, it fixes every draw (see the module docstring).
     record : bool, keyword-only
         Keep the per-message record (submit and delivery time, type: 24 bytes a message) behind
         :meth:`fates`, :meth:`delays_s` and :meth:`loss_runs`. The counters of :attr:`stats` are always
         kept. A long wall-time relay may turn the record off.
     """
 
-    def __init__(self, spec: DirectionSpec, seed: int, *, record: bool = True):
+    def __init__(self, spec: DirectionSpec, seed: int, *, stream: int, record: bool = True):
         if not isinstance(spec, DirectionSpec):
             raise TypeError(f"spec must be a DirectionSpec, got {type(spec).__name__}")
+        if stream not in LINK_STREAMS.values():
+            raise ValueError(f"stream must be one of LINK_STREAMS {LINK_STREAMS}, got {stream!r}")
         self.spec = spec
         self.seed = seed
-        self._rng = random.Random(seed)
+        self.stream = stream
+        self._key = key(seed, stream)
+        self._ordinal = 0  # messages offered so far: the next one's ordinal
         self._ideal = spec.is_ideal
         self._record = record
         self._base = _Channel(spec)
@@ -335,6 +364,7 @@ class LinkDirection:
         counts = self._counts[index]
         counts[_OFFERED] += 1
         if self._ideal:
+            self._ordinal += 1
             self._ready.append((t_us, data, index))
             if self._record:
                 self._rec_submit.append(t_us)
@@ -343,15 +373,17 @@ class LinkDirection:
             return t_us / _US_PER_S
 
         channel = self._type_channel[index]
-        rng = self._rng
-        # 1. All the draws, in the documented order, whatever the fate.
+        k = self._key
+        base = self._ordinal * LINK_WIDTH
+        self._ordinal += 1
+        # 1. All the draws, in the documented order and slots, whatever the fate.
         lost_code = -1
         kind = channel.loss_kind
         if kind == _LOSS_BERNOULLI:
-            if rng.random() < channel.rate:
+            if uniform_at(k, base) < channel.rate:
                 lost_code = _LOST_RANDOM
         elif kind == _LOSS_GE:
-            u = rng.random()
+            u = uniform_at(k, base)
             if not channel.started:
                 channel.started = True
                 channel.bad = u < channel.rate  # stationary start
@@ -365,12 +397,12 @@ class LinkDirection:
         reorder = duplicate = False
         if channel.extras:  # jitter, reorder, duplicate or outages: else their draws and checks are moot
             sampler = channel.jitter
-            jitter_us = sampler(rng) if sampler is not None else 0
-            reorder = channel.reorder_p > 0.0 and rng.random() < channel.reorder_p
+            jitter_us = sampler(uniform_at(k, base + _SLOT_JITTER)) if sampler is not None else 0
+            reorder = channel.reorder_p > 0.0 and uniform_at(k, base + _SLOT_REORDER) < channel.reorder_p
             if channel.dup_p > 0.0:
-                duplicate = rng.random() < channel.dup_p
+                duplicate = uniform_at(k, base + _SLOT_DUPLICATE) < channel.dup_p
                 if sampler is not None:
-                    copy_jitter_us = sampler(rng)
+                    copy_jitter_us = sampler(uniform_at(k, base + _SLOT_COPY_JITTER))
 
             # 2. Outage.
             for start_us, end_us in channel.outages_us:

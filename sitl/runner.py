@@ -24,7 +24,7 @@ from controller.reference import AttitudeSignal, Constant, Sum
 from controller.registry import make_controller
 from controller.stack import ControlStack
 from controller.types import AXES
-from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
 from mavlink_bridge.wire import (
     CommandRejected,
     attitude_fields,
@@ -419,8 +419,8 @@ def run_linked(
     stack = build_control_stack(spec)
     link = spec.link
     seeds = derived_seeds(spec.seed)
-    down = LinkDirection(link.down, int(seeds[3]))
-    up = LinkDirection(link.up, int(seeds[2]))
+    down = LinkDirection(link.down, int(seeds[3]), stream=LINK_STREAMS["down"])
+    up = LinkDirection(link.up, int(seeds[2]), stream=LINK_STREAMS["up"])
     period = spec.control_period_s
     rate = spec.control_rate_hz
     n_steps = int(round(spec.duration_s * rate))

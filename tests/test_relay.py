@@ -26,7 +26,7 @@ os.environ["MAVLINK20"] = "1"  # before any connection is made: pymavlink picks 
 
 from pymavlink import mavutil  # noqa: E402
 
-from mavlink_bridge.link import LinkDirection
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection
 
 from mavlink_bridge.link_spec import PRESETS  # noqa: E402
 from aismc_sitl.relay import SUMMARY_NAME, TLOG_NAME, RelayError, RelayExit, RelayOptions, load_link, run_relay  # noqa: E402
@@ -312,7 +312,7 @@ def test_bernoulli_loss_fraction_and_seq_gaps(bench, tmp_path):
     s = relay.summary()["directions"]["down"]
     assert s["received"] == n and s["written"] == len(got) and s["lost"] == n - len(got)
     # The seed fixes which frames are lost: the same stream in-process gives the same fates.
-    oracle = LinkDirection(load_link(link_file).down, derived_seeds(seed)[3])
+    oracle = LinkDirection(load_link(link_file).down, derived_seeds(seed)[3], stream=LINK_STREAMS["down"])
     for k in range(n):
         oracle.submit(0.0, k.to_bytes(2, "little"), "ATTITUDE")
     expected = [int.from_bytes(b, "little") for b in oracle.pop_due(1.0)]

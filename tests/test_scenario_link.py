@@ -18,7 +18,7 @@ from typing import Any
 import pytest
 import yaml
 
-from mavlink_bridge.link import LinkDirection
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection
 
 from mavlink_bridge.link_spec import PRESETS, DirectionSpec, JitterSpec, LinkSpec, LossSpec, Outage
 from sitl.errors import ScenarioError
@@ -106,7 +106,7 @@ def test_the_documented_example_loads(tmp_path: Path) -> None:
     assert pickle.loads(pickle.dumps(spec)) == spec
     assert copy.deepcopy(spec) == spec
     json.dumps(dataclasses.asdict(spec))
-    LinkDirection(link.down, 3).submit(0.0, b"x", "ATTITUDE_QUATERNION")
+    LinkDirection(link.down, 3, stream=LINK_STREAMS["down"]).submit(0.0, b"x", "ATTITUDE_QUATERNION")
 
 
 @pytest.mark.parametrize("name", sorted(PRESETS))
