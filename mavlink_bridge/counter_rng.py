@@ -21,6 +21,8 @@ A normal takes two uniforms, at counters ``2 c`` and ``2 c + 1`` of the same str
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -123,22 +125,26 @@ def uniform_at(k: int, ctr: int) -> float:
     return ((z ^ (z >> 31)) >> 11) * _TO_UNIT
 
 
-_log1p, _sqrt, _cos, _asarray = np.log1p, np.sqrt, np.cos, np.asarray
+_log1p, _cos, _asarray, _msqrt = np.log1p, np.cos, np.asarray, math.sqrt
 
 
 def normals_at(k: int, ctr: int, n: int) -> list[float]:
     """The ``n`` standard normals at counters ``ctr .. ctr + n - 1`` of the key ``k``: :func:`normal_array`'s
-    bits (the uniforms in Python, as :func:`uniform_at` inlined, then Box-Muller on one numpy array)."""
-    u = []
+    bits. The uniforms (:func:`uniform_at` inlined) and the exactly rounded operations (negation, products,
+    ``sqrt``) are Python floats; ``log1p`` and ``cos`` are numpy's, each on one array."""
+    m1, m2 = [], []
     z0 = k + _G * (2 * ctr + 1)
-    for _ in range(2 * n):  # counters 2 ctr, 2 ctr + 1, ...: u1 of each normal, then its u2
+    for _ in range(n):  # counters 2 c (u1) and 2 c + 1 (u2) of each normal c
         z = z0 & _MASK
         z = ((z ^ (z >> 30)) * _P1) & _MASK
         z = ((z ^ (z >> 27)) * _P2) & _MASK
-        u.append(((z ^ (z >> 31)) >> 11) * _TO_UNIT)
-        z0 += _G
-    a = _asarray(u)
-    return (_sqrt(-2.0 * _log1p(-a[0::2])) * _cos(_TWO_PI * a[1::2])).tolist()
+        m1.append(-(((z ^ (z >> 31)) >> 11) * _TO_UNIT))
+        z = (z0 + _G) & _MASK
+        z = ((z ^ (z >> 30)) * _P1) & _MASK
+        z = ((z ^ (z >> 27)) * _P2) & _MASK
+        m2.append(_TWO_PI * (((z ^ (z >> 31)) >> 11) * _TO_UNIT))
+        z0 += 2 * _G
+    return [_msqrt(-2.0 * a) * b for a, b in zip(_log1p(_asarray(m1)).tolist(), _cos(_asarray(m2)).tolist())]
 
 
 def uniform(seed: int, stream: int, ctr: int) -> float:

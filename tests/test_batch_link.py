@@ -1,9 +1,9 @@
 """The batched link in simulated time against the in-process loop with a link, vehicle for vehicle.
 
 The oracle is :func:`sitl.runner.run_linked` (the lockstep flight model's loop in one process, equal bit
-for bit to a lockstep MAVLink run) with one change: its two :class:`~mavlink_bridge.link.LinkDirection`
-draw from :mod:`mavlink_bridge.counter_rng` in the batch's layout (:class:`CounterDirection`), so that
-the oracle and the batch see the same fates. Trajectories must agree to 1e-9 rad and the metrics to
+for bit to a lockstep MAVLink run), unchanged: its two :class:`~mavlink_bridge.link.LinkDirection` draw
+from :mod:`mavlink_bridge.counter_rng` in the batch's layout, so the oracle and the batch see the same
+fates. Trajectories must agree to 1e-9 rad and the metrics to
 1e-9 relative over every link scenario the batch supports, for a smooth and a sign-switching law.
 """
 
@@ -16,10 +16,7 @@ import numpy as np
 import pytest
 
 import sitl.runner
-from mavlink_bridge.counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, uniform
-from mavlink_bridge.link import LinkDirection
 from sitl.batch import UnsupportedLink, run_batch
-from sitl.batch.link import LINK_WIDTH
 from sitl.core import CommandPolicy
 from sitl.runner import resolve_spec, run_linked
 
@@ -28,55 +25,13 @@ LINK_DIR = ROOT / "scenarios" / "link"
 SUPPORTED = ["bursts-gilbert", "latency-20ms", "latency-80ms", "loss-10pct", "loss-30pct", "outage-0.5s",
              "preset-wifi", "preset-cellular-lte"]
 SERIAL = ["preset-telemetry-radio-57600", "preset-usb-serial-921600"]
-_STREAMS = {}  # seed -> stream, filled as run_linked builds its two directions (down first, then up)
-
-
-class CounterRandom:
-    """A ``random.Random`` stand-in for one LinkDirection: the batch's counter draws, message by message."""
-
-    def __init__(self, seed: int, stream: int, loss_active: bool):
-        self.seed, self.stream, self.loss_active = seed, stream, loss_active
-        self.ordinal = -1
-        self.slot = 0
-
-    def begin(self, ordinal: int) -> None:
-        self.ordinal = ordinal
-        self.slot = 0 if self.loss_active else 1
-
-    def random(self) -> float:
-        u = uniform(self.seed, self.stream, self.ordinal * LINK_WIDTH + self.slot)
-        self.slot += 1
-        return u
-
-    def paretovariate(self, alpha: float) -> float:
-        return (1.0 - self.random()) ** (-1.0 / alpha)
-
-
-class CounterDirection(LinkDirection):
-    """LinkDirection whose n-th offered message draws from the counter generator at ordinal n."""
-
-    def __init__(self, spec, seed, **kw):
-        super().__init__(spec, seed, **kw)
-        self._n = 0
-        # run_linked builds down (seed [3]) before up (seed [2])
-        stream = STREAM_LINK_UP if _STREAMS.get("down_built") else STREAM_LINK_DOWN
-        _STREAMS["down_built"] = not _STREAMS.get("down_built")
-        self._rng = CounterRandom(seed, stream, not spec.loss.is_none)
-
-    def submit(self, t_s, data, msg_type, size=-1):
-        self._rng.begin(self._n)
-        self._n += 1
-        return super().submit(t_s, data, msg_type, size)
 
 
 @pytest.fixture
-def counter_linked(monkeypatch):
-    """run_linked with the counter draws (see the module docstring)."""
-    monkeypatch.setattr(sitl.runner, "LinkDirection", CounterDirection)
-    _STREAMS.clear()
+def counter_linked():
+    """run_linked as it is: its LinkDirection draws from the counter generator in the batch's layout."""
 
     def run(spec, policy=CommandPolicy()):
-        _STREAMS.clear()
         return run_linked(spec, policy)
 
     return run

@@ -7,6 +7,7 @@ from scipy import stats
 
 from mavlink_bridge.counter_rng import (
     STREAM_LINK_DOWN,
+    STREAM_LINK_UP,
     STREAM_SENSOR,
     normal,
     normal_array,
@@ -51,3 +52,16 @@ def test_streams_and_seeds_are_unrelated() -> None:
     a = normal_array(1, STREAM_SENSOR, ctr)
     for other in (normal_array(1, STREAM_LINK_DOWN, ctr), normal_array(2, STREAM_SENSOR, ctr)):
         assert abs(np.corrcoef(a, other)[0, 1]) < 0.02
+
+
+def test_the_scalar_per_step_forms_give_the_batched_bits() -> None:
+    """key/uniform_at/normals_at (pure Python hash, numpy transcendental) equal the array forms bit for bit."""
+    from mavlink_bridge.counter_rng import key, normals_at, uniform_at
+
+    for seed in (0, 7, 2**64 - 1, -3, 2**70 + 5):
+        for stream in (STREAM_SENSOR, STREAM_LINK_DOWN, STREAM_LINK_UP):
+            k = key(seed, stream)
+            c = np.arange(0, 4000, dtype=np.uint64) * np.uint64(7919)
+            assert [uniform_at(k, int(x)) for x in c.tolist()] == uniform_array(seed, stream, c).tolist()
+            assert normals_at(k, 0, 3000) == normal_array(seed, stream, np.arange(3000, dtype=np.uint64)).tolist()
+            assert normals_at(k, 600, 6) == normal_array(seed, stream, np.arange(600, 606, dtype=np.uint64)).tolist()

@@ -694,3 +694,23 @@ def test_specs_freeze_their_containers() -> None:
     assert isinstance(spec.outages, tuple) and isinstance(spec.per_message, FrozenDict)
     hash(spec)
     assert set(STAT_KEYS) <= set(offer(spec, 3).stats)
+
+
+def test_draws_are_the_counter_generators_at_ordinal_times_width_plus_slot() -> None:
+    """Bernoulli loss: message n is lost exactly when uniform(seed, stream, n * 8 + 0) < rate, and its jitter
+    is round(uniform(seed, stream, n * 8 + 1) * width) us, on the direction's own stream."""
+    from mavlink_bridge.counter_rng import uniform
+    from mavlink_bridge.link import LINK_WIDTH
+
+    spec = DirectionSpec(latency_s=0.01, jitter=JitterSpec("uniform", width_s=0.004),
+                         loss=LossSpec("bernoulli", rate=0.3))
+    for name, stream in LINK_STREAMS.items():
+        link = LinkDirection(spec, 42, stream=stream)
+        for n in range(300):
+            t = n * 0.01
+            due = link.submit(t, b"x", "ATTITUDE")
+            lost = uniform(42, stream, n * LINK_WIDTH) < 0.3
+            jitter_us = round(uniform(42, stream, n * LINK_WIDTH + 1) * 4000.0)
+            assert (due is None) == lost, (name, n)
+            if not lost:
+                assert round(due * 1e6) == round(t * 1e6) + 10_000 + jitter_us, (name, n)

@@ -27,6 +27,7 @@ ROOT = Path(__file__).resolve().parents[1]
 S2 = ROOT / "scenarios" / "paper" / "scenario2-disturbance-uncertainty.yaml"
 LAT = ROOT / "scenarios" / "link" / "latency-20ms.yaml"
 RADIO = ROOT / "scenarios" / "link" / "preset-telemetry-radio-57600.yaml"
+LOSS = ROOT / "scenarios" / "link" / "loss-10pct.yaml"
 
 
 def _study(n: int = 12, scenario: Path = S2, **vary: str) -> StudySpec:
@@ -175,3 +176,25 @@ def test_the_summary_names_the_verdict_rules(tmp_path: Path) -> None:
                  "--quiet"]) == 0
     rules = json.loads((tmp_path / "summary.json").read_text())["verdict_rules"]
     assert "must_not_diverge" in rules and "not applied by the batched engine" in rules
+
+
+def test_replayed_rows_with_noise_and_a_lossy_jittery_link_reproduce_their_metrics(tmp_path: Path, capsys) -> None:
+    """Sensor noise, Bernoulli loss and uniform jitter each way: the replay draws the numbers the batch drew
+    (the counter generator, one layout), so its metrics equal the row's, not merely in distribution."""
+    out = tmp_path / "mc"
+    assert main(["montecarlo", str(LOSS), "--controller", "aismc:robust", "-n", "3", "--seed", "5",
+                 "--vary", "link.both.latency_s=uniform:0.005:0.04", "--vary", "link.both.loss.rate=uniform:0.05:0.3",
+                 "--set", "link.both.jitter={kind: uniform, width_s: 0.015}",
+                 "--set", "sensor_noise.angle_std_rad=0.004", "--set", "sensor_noise.rate_std_rad_s=0.02",
+                 "--set", "duration_s=4", "--out", str(out), "--no-plots", "--quiet"]) == 0
+    rows = list(csv.DictReader((out / "samples.csv").open()))
+    assert len(rows) == 3
+    capsys.readouterr()
+    for row in rows:
+        argv = shlex.split(row["replay"])[1:] + ["--out", str(tmp_path / "replay"), "--json", "--quiet"]
+        assert main(argv) in (0, 1)  # 1: the scalar run's (default) verdict failed; the metrics are compared
+        scalar = json.loads(capsys.readouterr().out)
+        assert scalar["link"]["down"]["observed"]["lost"] > 0  # the link did drop samples
+        for axis in ("roll", "pitch", "yaw"):
+            for metric in ("rms_error", "max_abs_error", "rms_u"):
+                assert float(row[f"{metric}_{axis}"]) == pytest.approx(scalar["axes"][axis][metric], rel=1e-9, abs=1e-12)
