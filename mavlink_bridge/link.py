@@ -22,7 +22,7 @@ channels of a direction share its one random stream and its one serial line.
 
 1. **Random draws**, a pure function of (seed, stream, message ordinal, slot): the ``n``-th message
    offered to the direction (from 0, every message whatever its channel or fate) draws the uniforms
-   :func:`mavlink_bridge.counter_rng.uniform_at` of the direction's key (its seed and stream,
+   :func:`mavlink_bridge.counter_rng.uniform_array` of the direction's seed (its seed and stream,
    ``STREAM_LINK_DOWN`` or ``STREAM_LINK_UP``) at counter ``n * LINK_WIDTH + slot``: slot 0 loss (if the
    channel's loss model is active), 1 jitter (if its jitter is active), 2 reorder (if ``reorder_p > 0``),
    3 duplicate (if ``duplicate_p > 0``), 4 the copy's jitter (if both duplication and jitter are active);
@@ -31,7 +31,8 @@ channels of a direction share its one random stream and its one serial line.
    ``scale ((1 - u)^(-1/shape) - 1)``). This is the batched engine's layout (:mod:`sitl.batch.link`), so
    a batch vehicle and its scalar replay draw the same numbers. The fates depend only on the seed, the
    stream and the offered sequence (times, sizes, types); never on when or how often :meth:`pop_due` is
-   called, nor on any other draw.
+   called, nor on any other draw. The uniforms of 256 ordinals are drawn at once (one numpy call, about
+   0.1 us a message; the same bits as one by one).
 2. **Outage**: offered at ``t`` with ``t_start <= t < t_end`` for one of ``outages`` -> lost
    (``lost_outage``).
 3. **Serial line** (``baud`` set): 8N1 framing, a message of ``n`` bytes occupies the line for
@@ -75,7 +76,7 @@ from typing import Any, Callable
 
 import numpy as np
 
-from .counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, key, uniform_at
+from .counter_rng import STREAM_LINK_DOWN, STREAM_LINK_UP, uniform_array
 from .link_spec import (
     BITS_PER_BYTE,
     DirectionSpec,
@@ -94,6 +95,7 @@ LINK_WIDTH = 8
 _SLOT_JITTER, _SLOT_REORDER, _SLOT_DUPLICATE, _SLOT_COPY_JITTER = 1, 2, 3, 4  # loss: slot 0
 #: The stream of each direction (vehicle -> companion is down, companion -> vehicle is up).
 LINK_STREAMS = {"down": STREAM_LINK_DOWN, "up": STREAM_LINK_UP}
+_BLOCK_MESSAGES = 256  # ordinals whose uniforms are drawn at once (about 0.1 us a message)
 _PARETO_MAX_US = 2.0**62  # the batch's bound on a Pareto draw (us): past it, 146 000 years
 
 # --------------------------------------------------------------------------------------------------
@@ -302,8 +304,9 @@ class LinkDirection:
         self.spec = spec
         self.seed = seed
         self.stream = stream
-        self._key = key(seed, stream)
         self._ordinal = 0  # messages offered so far: the next one's ordinal
+        self._block0 = 0  # first ordinal of the block of uniforms drawn (none yet)
+        self._u: list[float] = []  # the uniforms of _BLOCK_MESSAGES ordinals, LINK_WIDTH slots each
         self._ideal = spec.is_ideal
         self._record = record
         self._base = _Channel(spec)
@@ -341,6 +344,13 @@ class LinkDirection:
             self._rec_deliver.append(deliver_us)
             self._rec_type.append(index)
 
+    def _draw_block(self, ordinal: int) -> None:
+        """The uniforms of ordinals ``ordinal .. ordinal + _BLOCK_MESSAGES - 1``, every slot (one numpy call)."""
+        start = ordinal * LINK_WIDTH
+        ctr = np.arange(start, start + _BLOCK_MESSAGES * LINK_WIDTH, dtype=np.uint64)
+        self._u = uniform_array(self.seed, self.stream, ctr).tolist()
+        self._block0 = ordinal
+
     def submit(self, t_s: float, data: Any, msg_type: str, size: int = -1) -> float | None:
         """Offer the message ``data`` (its MAVLink type name ``msg_type``) to the link at time ``t_s``.
 
@@ -373,36 +383,40 @@ class LinkDirection:
             return t_us / _US_PER_S
 
         channel = self._type_channel[index]
-        k = self._key
-        base = self._ordinal * LINK_WIDTH
-        self._ordinal += 1
+        ordinal = self._ordinal
+        self._ordinal = ordinal + 1
+        i = (ordinal - self._block0) * LINK_WIDTH  # this message's slot 0 in the block
+        if i >= len(self._u) and (channel.loss_kind != _LOSS_NONE or channel.extras):
+            self._draw_block(ordinal)
+            i = 0
+        u = self._u
         # 1. All the draws, in the documented order and slots, whatever the fate.
         lost_code = -1
         kind = channel.loss_kind
         if kind == _LOSS_BERNOULLI:
-            if uniform_at(k, base) < channel.rate:
+            if u[i] < channel.rate:
                 lost_code = _LOST_RANDOM
         elif kind == _LOSS_GE:
-            u = uniform_at(k, base)
+            g = u[i]
             if not channel.started:
                 channel.started = True
-                channel.bad = u < channel.rate  # stationary start
+                channel.bad = g < channel.rate  # stationary start
             elif channel.bad:
-                channel.bad = not (u < channel.p_bg)
+                channel.bad = not (g < channel.p_bg)
             else:
-                channel.bad = u < channel.p_gb
+                channel.bad = g < channel.p_gb
             if channel.bad:
                 lost_code = _LOST_BURST
         jitter_us = copy_jitter_us = 0
         reorder = duplicate = False
         if channel.extras:  # jitter, reorder, duplicate or outages: else their draws and checks are moot
             sampler = channel.jitter
-            jitter_us = sampler(uniform_at(k, base + _SLOT_JITTER)) if sampler is not None else 0
-            reorder = channel.reorder_p > 0.0 and uniform_at(k, base + _SLOT_REORDER) < channel.reorder_p
+            jitter_us = sampler(u[i + _SLOT_JITTER]) if sampler is not None else 0
+            reorder = channel.reorder_p > 0.0 and u[i + _SLOT_REORDER] < channel.reorder_p
             if channel.dup_p > 0.0:
-                duplicate = uniform_at(k, base + _SLOT_DUPLICATE) < channel.dup_p
+                duplicate = u[i + _SLOT_DUPLICATE] < channel.dup_p
                 if sampler is not None:
-                    copy_jitter_us = sampler(uniform_at(k, base + _SLOT_COPY_JITTER))
+                    copy_jitter_us = sampler(u[i + _SLOT_COPY_JITTER])
 
             # 2. Outage.
             for start_us, end_us in channel.outages_us:

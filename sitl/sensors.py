@@ -13,22 +13,26 @@ yaw, p, q, r), scaled by the component's std: exactly the batched sensor's draws
 (:func:`sitl.batch.sensor.scalar_noise`), so a batch vehicle and its scalar replay measure the same
 numbers. No ``random`` state: it does not depend on, or disturb, any other stream. Measured component =
 (true + bias) + (0.0 + std * z), the batch's order of operations; all six are drawn when either std is
-positive, none when both are zero.
+positive, none when both are zero. The noise of ``_BLOCK_STEPS`` steps is drawn at once, with the
+batch's own array call: the same bits, at a fraction of a microsecond a step.
 """
 
 from __future__ import annotations
 
 import math
 
+import numpy as np
+
 from controller.kinematics import wrap_pi
 from controller.types import Attitude
-from mavlink_bridge.counter_rng import STREAM_SENSOR, key, normals_at
+from mavlink_bridge.counter_rng import STREAM_SENSOR, normal_array
 
 from .spec import SensorNoiseSpec
 
 __all__ = ["Sensor", "SENSOR_WIDTH"]
 
 SENSOR_WIDTH = 6  # counters per step: one per measured component (the batch's layout)
+_BLOCK_STEPS = 256  # steps of noise drawn at once (one numpy call: a fraction of a microsecond a step)
 
 _PI = math.pi
 _new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
@@ -51,12 +55,21 @@ class Sensor:
         self._angle_bias = tuple(float(b) for b in spec.angle_bias_rad)
         self._rate_bias = tuple(float(b) for b in spec.rate_bias_rad_s)
         self._noisy = self._angle_std > 0.0 or self._rate_std > 0.0
-        self._key = key(seed, STREAM_SENSOR)
+        self._std = np.array([self._angle_std] * 3 + [self._rate_std] * 3)
         self._step = 0
+        self._block0 = 0  # first step of the noise block drawn (none yet)
+        self._block: list[list[float]] = []
 
     def reset(self) -> None:
         """Restart the noise sequence from the seed (the next call is step 0)."""
         self._step = 0
+
+    def _draw_block(self, step: int) -> None:
+        """The noise terms ``0.0 + std * z`` of steps ``step .. step + _BLOCK_STEPS - 1`` (the batch's form)."""
+        ctr = np.arange(step * SENSOR_WIDTH, (step + _BLOCK_STEPS) * SENSOR_WIDTH, dtype=np.uint64)
+        z = normal_array(self.seed, STREAM_SENSOR, ctr).reshape(_BLOCK_STEPS, SENSOR_WIDTH)
+        self._block = (0.0 + self._std * z).tolist()
+        self._block0 = step
 
     def measure(self, state: Attitude) -> Attitude:
         """Measured attitude for the true ``state`` (rad, rad/s)."""
@@ -73,14 +86,17 @@ class Sensor:
             q += b_q
             r += b_r
             if self._noisy:
-                z = normals_at(self._key, self._step * SENSOR_WIDTH, SENSOR_WIDTH)
-                sa, sr = self._angle_std, self._rate_std
-                roll += 0.0 + sa * z[0]
-                pitch += 0.0 + sa * z[1]
-                yaw += 0.0 + sa * z[2]
-                p += 0.0 + sr * z[3]
-                q += 0.0 + sr * z[4]
-                r += 0.0 + sr * z[5]
+                i = self._step - self._block0
+                if not 0 <= i < len(self._block):
+                    self._draw_block(self._step)
+                    i = 0
+                n_roll, n_pitch, n_yaw, n_p, n_q, n_r = self._block[i]
+                roll += n_roll
+                pitch += n_pitch
+                yaw += n_yaw
+                p += n_p
+                q += n_q
+                r += n_r
         self._step += 1
         if not -_PI < yaw <= _PI and math.isfinite(yaw):  # a non-finite (diverged) yaw passes through
             yaw = wrap_pi(yaw)
