@@ -7,14 +7,21 @@ been simulated. ``aismc-sitl sim`` is its command line (:func:`add_parser`, :fun
 Out (to the peer, MAVLink 2, common dialect; every unit conversion is :mod:`mavlink_bridge.wire`'s):
 
 * HEARTBEAT at 1 Hz of sim time and at least 1 Hz of wall time: MAV_TYPE_QUADROTOR,
-  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode CUSTOM_MODE_ENABLED),
-  ACTIVE while running (base_mode also SAFETY_ARMED), POWEROFF in the final heartbeats (sent three
+  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode 0), ACTIVE while running
+  (base_mode SAFETY_ARMED; never CUSTOM_MODE_ENABLED, custom_mode 0: we have no flight modes,
+  :mod:`mavlink_bridge.vehicle_status`), POWEROFF in the final heartbeats (sent three
   times back to back when the run ends, so one lost datagram does not leave the peer waiting).
 * ATTITUDE and ATTITUDE_QUATERNION every step, ``time_boot_ms`` = sim time of the sample, both in one
   write (over UDP one datagram with two frames: the peer is woken once per sample; pymavlink's
   ``recv_msg`` returns them one after the other).
-* SYSTEM_TIME at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep, freerun) or the
-  wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
+* SYSTEM_TIME and SYS_STATUS at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep,
+  freerun) or the wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
+* For ground stations (:mod:`mavlink_bridge.services`; not through the emulated link, not part of the
+  loop): the parameter protocol with the settings of :mod:`sitl.live_settings` (a PARAM_SET is applied
+  at the next step boundary and logged as a ``param_set`` event), COMMAND_LONG / COMMAND_INT answered with
+  COMMAND_ACK (AUTOPILOT_VERSION and SYS_STATUS on request), MAVLink FTP refused at once, and the routing
+  of :mod:`mavlink_bridge.routing`: behind a router (MAVProxy) a message for the companion, or the
+  companion's reply to the ground station, is sent back on the link.
 
 In: SET_ACTUATOR_CONTROL_TARGET, accepted only if ``target_system`` is ours, ``target_component`` is
 ours or 0, ``group_mlx`` is the rotor group and ``controls[0..3]`` are finite and in [0, 1]. Anything
@@ -38,12 +45,15 @@ Clock modes:
   non-blocking poll per step, after yielding the CPU once, so that a peer pinned to the same core can
   answer instead of waiting for the end of our time slice) until an accepted command answering a
   sample sent at or after the one that timed out arrives, and then resumes waiting, starting with the
-  current sample. (A free-running
+  current sample; a command refused as ``too_old`` counts too (issue 13: a late companion works through
+  the backlog of free-run samples before it catches up, and must not be refused forever). (A free-running
   server is always several samples ahead of any answer, so "answering the current sample" would never
   match; a command for any sample since the timeout proves the peer is alive again.) Both transitions
   are events (``lockstep_timeout``, ``lockstep_resumed``). A dead peer therefore costs one timeout and
-  the rest of the run completes at freerun speed; it can never hang the run. A peer HEARTBEAT is
-  required before step 0.
+  the rest of the run completes at freerun speed; it can never hang the run. A commander's HEARTBEAT
+  is required before step 0 (:mod:`mavlink_bridge.commander`: the ``--allow`` list, else the first
+  MAV_TYPE_ONBOARD_CONTROLLER; a ground station's never starts lockstep). Realtime and freerun start on
+  any peer's HEARTBEAT (a ground station watching is enough), but only a commander commands.
 * ``realtime``: step ``k`` is released at wall ``t0 + t_k / speedup`` (the server sleeps in
   ``Endpoint.wait``, handling messages meanwhile) and applies the newest command that has arrived. A
   late step runs at once (no drift, no skipping); releases later than one period are counted as
@@ -59,7 +69,8 @@ emulated here, in **simulated** time, between the plant and the socket:
   ``t_k``; at each step everything ``down`` has due by ``t_k`` is written in **one** datagram (so the
   peer reads it as one poll batch and answers only its newest ATTITUDE). Not through the link: the
   heartbeats of the handshake before step 0 and the final STATUSTEXT and POWEROFF heartbeats (not part of
-  the run), and the wall-time keep-alive HEARTBEAT sent only when a step takes over a wall second (it
+  the run), SYS_STATUS and what the client services send (not part of the loop), and the wall-time
+  keep-alive HEARTBEAT sent only when a step takes over a wall second (it
   would make the offered sequence, hence the link's random draws, depend on wall time). Messages still
   in flight when the run ends are never written.
 * every SET_ACTUATOR_CONTROL_TARGET reaching the socket is offered to ``up`` at the current step's sim
@@ -124,15 +135,20 @@ and the tlog about once a second, so a killed run leaves readable files):
   ``loop_wall_s`` / ``loop_steps_per_s`` / ``loop_cpu_s``: the step loop alone (``wall_time_s`` also
   counts the final flush of the logs).
 * ``events.jsonl``: one ``{"t_s": .., "event": .., "detail": ..}`` object per line.
-* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are run
-  epoch + sim time in lockstep and freerun, wall time in realtime. With an emulated link it records the
+* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are the
+  vehicle's clock, the one time base of every tlog of a run (:mod:`mavlink_bridge.tlog_clock`): run
+  epoch + sim time in lockstep and freerun (from the start STATUSTEXT on; the handshake before step 0 has
+  the earlier wall clock), wall time in realtime. With an emulated link it records the
   socket, i.e. the peer's end of the link: the frames the link delivered, when they were written, and
   the commands as they arrived, before the up direction acted on them.
 
 SIGTERM or SIGINT: the current step is finished, everything is written, and the run ends with status
 ``stopped`` (exit code 0 for SIGTERM, 130 for SIGINT).
 
-Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged, 2 bad input (scenario,
+A run in which no rotor command was accepted (every one refused, or none sent) ends ``uncommanded``:
+the vehicle flew on the stale policy alone, which is no result of a controller.
+
+Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged or uncommanded, 2 bad input (scenario,
 arguments, URL, port in use), 3 no peer heartbeat within ``wait_peer_s``, 130 SIGINT.
 """
 
@@ -154,10 +170,16 @@ from typing import Any, Callable, Sequence
 
 import numpy as np
 
+from mavlink_bridge.commander import CommanderPolicy
+from mavlink_bridge.commands import FixedIntervals
 from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
+from mavlink_bridge.services import ComponentServices
+from mavlink_bridge.vehicle_status import (
+    autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
+)
 import aismc_sitl.exits as exits
 from .signals import StopSignals, die_with_parent
 from mavlink_bridge.signing import add_key_argument, load_key
@@ -174,6 +196,7 @@ from mavlink_bridge.wire import (
 )
 
 from sitl.errors import ScenarioError
+from sitl.live_settings import LiveSettings
 from sitl.scenario import parse_override
 from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
 from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
@@ -222,8 +245,6 @@ EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_SIGINT = exits.OK, ex
 # of module look-ups).
 _MAV_TYPE_QUADROTOR = 2
 _MAV_AUTOPILOT_GENERIC = 0
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
-_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _MAV_STATE_STANDBY = 3
 _MAV_STATE_ACTIVE = 4
 _MAV_STATE_POWEROFF = 7
@@ -272,20 +293,14 @@ class ServerOptions:
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
-    allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
+    # commanders (system, component); None: the first MAV_TYPE_ONBOARD_CONTROLLER heard (mavlink_bridge.commander)
+    allow: tuple[tuple[int, int], ...] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
 
     @property
     def policy(self) -> CommandPolicy:
         """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
         return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
-
-    def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
-        """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
-        if self.allow is not None:
-            return frozenset(self.allow)
-        return frozenset() if peer is None else frozenset({(peer["system"], peer["component"])})
-
 
 class _CsvColumns(Mapping):
     """``ServerResult.data`` of a run with ``out_dir``: the columns of ``vehicle.csv``, read (once) when
@@ -337,7 +352,7 @@ class ServerResult:
 
     @property
     def exit_code(self) -> int:
-        if self.status is ExitStatus.DIVERGED:
+        if self.status is ExitStatus.DIVERGED or self.status is ExitStatus.UNCOMMANDED:
             return EXIT_DIVERGED
         if self.status is ExitStatus.STOPPED and self.signal == signal.SIGINT:
             return EXIT_SIGINT
@@ -525,7 +540,21 @@ class _Server:
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
             bookkeeping=False, signing_key=options.signing_key,
         )
-        self.commanders = options.commanders(None)  # fixed at the first peer HEARTBEAT without an allow-list
+        # issue 13: who commands (mavlink_bridge.commander), the settings a GCS may change (sitl.live_settings),
+        # and the client services: parameters, commands, routing behind a router (mavlink_bridge.services).
+        self.commander = CommanderPolicy(options.allow)
+        self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
+                                 options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
+        # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
+        # every step, HEARTBEAT 0, SYS_STATUS 1, SYSTEM_TIME 2 at 1 Hz: the only intervals SET_MESSAGE_INTERVAL may ask
+        self.services = ComponentServices(
+            options.system_id, options.component_id, self.live.params(), route=True, mission=True,
+            messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
+            set_interval=FixedIntervals({30: 1e6 / self.rate_hz, 31: 1e6 / self.rate_hz, 0: 1e6, 1: 1e6, 2: 1e6}),
+        )
+        self._src = (0, 0)  # the sender of the command being validated
+        self._motors_fresh = False  # a fresh command is in effect (SYS_STATUS motor-output health)
+        self.answer_sample = -1  # newest sample a commander's command answered (accepted or not): lockstep resume
         # The logged rows not yet written to vehicle.csv (every row without out_dir), and the finite cmd_age_s
         # of those written, in step order (8 bytes a step instead of a whole row of 24 floats).
         self.rows = array("d")
@@ -595,21 +624,26 @@ class _Server:
                     self._accept_command(m, m.time_usec == self.want_usec)
             elif mid == _MSG_HEARTBEAT:
                 self.peer_heartbeats += 1
-                if self.peer is None:
-                    self.peer = {"system": m.get_srcSystem(), "component": m.get_srcComponent(), "type": m.type}
-                    self.commanders = self.o.commanders(self.peer)
+                # issue 13: a GCS never becomes the commander by being heard first (mavlink_bridge.commander);
+                # ``peer`` is the commander once heard, else the first peer
+                src = (m.get_srcSystem(), m.get_srcComponent())
+                self.services.heard(*src, m.type)
+                if self.commander.heard(*src, m.type) or self.peer is None:
+                    self.peer = {"system": src[0], "component": src[1], "type": m.type}
             else:
                 name = m.get_type()
                 self.other_messages[name] = self.other_messages.get(name, 0) + 1
+                self._serve_client(m)  # issue 13: parameters, commands, routing (mavlink_bridge.services)
 
     def _accept_command(self, m: Any, current: bool) -> None:
         """Validate a SET_ACTUATOR_CONTROL_TARGET as it reaches the vehicle; if valid it becomes the newest
         command (applied by the step loop). ``current``: it answers the sample being waited for (lockstep)."""
         self.cmd_received += 1
         h = m._header
-        if (h.srcSystem, h.srcComponent) not in self.commanders:
+        self._src = (h.srcSystem, h.srcComponent)  # issue 13: named in the first refusal's stderr line
+        if (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             self._refuse("not_allowed", f"from {h.srcSystem}/{h.srcComponent}, not a commander "
-                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commanders)) or 'none yet'})")
+                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commander.commanders)) or 'none yet'})")
             return
         comp = m.target_component
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0):
@@ -625,10 +659,12 @@ class _Server:
             return
         usec = m.time_usec
         j = self.step_k if current else self._sample_of(usec)
+        if j > self.answer_sample:
+            self.answer_sample = j  # issue 13: the commander is answering again, even if too old (lockstep resume)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and too_old(self.step_k * self.period_s, sample_t, self.o.max_command_age_s):
+        if not current and too_old(self.step_k * self.period_s, sample_t, self.live.max_command_age_s):
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
-                                    f"(max_command_age_s {self.o.max_command_age_s:g})")
+                                    f"(max_command_age_s {self.live.max_command_age_s:g})")
             return
         self.cmd_accepted += 1
         self.cmd_rpm = rpm
@@ -650,7 +686,7 @@ class _Server:
         comp = m.target_component
         h = m._header
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0) or (
-                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commanders:
+                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             pass  # not for us, or not from a commander: refused on delivery, never ends the wait
         elif usec == self.want_usec:
             self.matched = True
@@ -671,6 +707,31 @@ class _Server:
         self.refused[reason] += 1
         if self.refused[reason] == 1:
             self.logs.event(self.step_k * self.period_s, "refused", {"reason": reason, "detail": detail, "first": True})
+        line = self.commander.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
+        if line is not None:
+            print(f"aismc-sitl sim: {line}", file=sys.stderr, flush=True)
+
+    # -- client services (issue 13; the logic is in mavlink_bridge.services, this only sends) ---------
+    def _serve_client(self, m: Any) -> None:
+        handled = self.services.handle(m)
+        ep = self.endpoint
+        for reply in handled.replies:
+            ep.send(reply)  # not through the emulated link: not part of the loop (like the handshake)
+        if handled.forward:
+            ep.forward(m)
+
+    def _commit_settings(self, t_s: float) -> None:
+        """Apply the parameter sets queued since the last step (at this step boundary: the stale policy of
+        ``self.hold`` and the command-age limit); log each as an event."""
+        replies, changes = self.services.commit()
+        for reply in replies:
+            self.endpoint.send(reply)
+        for c in changes:
+            self.logs.event(t_s, "param_set", c.as_dict())
+        self.hold.set_policy(self.live.policy(), self.rate_hz)
+
+    def _sys_status(self) -> Any:
+        return sys_status_message(self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values()))
 
     # -- sending ------------------------------------------------------------------------------------
     def _send(self, msg: Any, t_s: float | None) -> None:
@@ -687,11 +748,9 @@ class _Server:
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
-        base = _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if status == _MAV_STATE_ACTIVE:
-            base |= _MAV_MODE_FLAG_SAFETY_ARMED
+        base, custom = heartbeat_modes(status == _MAV_STATE_ACTIVE)  # issue 13: no custom-mode flag with mode 0
         ep = self.endpoint
-        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, 0, status), t_s)
+        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, custom, status), t_s)
         self._hb_wall_next = time.monotonic() + _HEARTBEAT_INTERVAL_S
 
     def _statustext(self, text: str, t_s: float | None = None) -> None:
@@ -702,21 +761,28 @@ class _Server:
         unix_s = time.time() if self.clock == "realtime" else self.epoch_s + t_s
         ep = self.endpoint
         self._send(ep.mav.system_time_encode(int(round(unix_s * 1e6)), sim_time_ms(t_s)), t_s)
+        # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME; not through the emulated link (not part
+        # of the loop: the link's draws, hence the in-process twin of the run, stay those of the loop's messages)
+        self.endpoint.send(self._sys_status())
 
     # -- phases -------------------------------------------------------------------------------------
     def _wait_peer(self) -> None:
-        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives; NoPeerError after wait_peer_s."""
+        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives (lockstep: a commander's; issue 13,
+        a ground station's never starts lockstep); NoPeerError after wait_peer_s."""
         ep = self.endpoint
         deadline = time.monotonic() + self.o.wait_peer_s
         self._heartbeat(_MAV_STATE_STANDBY)
-        while self.peer is None:
+        lockstep = self.clock == "lockstep"
+        while not (self.commander.present if lockstep else self.peer is not None):
             if self.signal is not None:
                 return
             now = time.monotonic()
             if now >= deadline:
+                heard = f"; {self.commander.waiting_for()}" if lockstep else ""
                 raise NoPeerError(
-                    f"{self.o.url}: no HEARTBEAT from a peer within {self.o.wait_peer_s:g} s "
-                    f"({self.clock} needs the companion or client running; start it, or raise --wait-peer)"
+                    f"{self.o.url}: no HEARTBEAT from a {'commander' if lockstep else 'peer'} within "
+                    f"{self.o.wait_peer_s:g} s ({self.clock} needs the companion or client running; start it, "
+                    f"or raise --wait-peer){heard}"
                 )
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
@@ -769,6 +835,9 @@ class _Server:
                 status = self.status
                 if status is ExitStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
                     status = ExitStatus.STOPPED
+                if status is ExitStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
+                    status = ExitStatus.UNCOMMANDED
+                    self.message = self._uncommanded_message()
                 return self._finish(status)
             except NoPeerError:
                 raise
@@ -779,6 +848,12 @@ class _Server:
             finally:
                 self.endpoint.stop()
                 self.logs.close()
+
+    def _uncommanded_message(self) -> str:
+        refused = ", ".join(f"{k} {v}" for k, v in self.refused.items() if v)
+        who = ", ".join(f"{s}:{c}" for s, c in sorted(self.commander.commanders)) or "none"
+        return (f"uncommanded: none of the {self.cmd_received} rotor commands received was accepted"
+                f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.commander.source})")
 
     def _on_signal(self, signum: int) -> None:
         if self.signal is None:
@@ -833,6 +908,8 @@ class _Server:
         timeout_k = 0
 
         self.epoch_s = time.time()
+        if not realtime:  # issue 13: the start STATUSTEXT is stamped at step 0's time, not 0 (tlog time runs forward)
+            tclock.us = int(self.epoch_s * 1e6)
         self.wall_run_start = t0 = monotonic()
         cpu0 = time.process_time()
         next_flush = t0 + _FLUSH_INTERVAL_S
@@ -842,6 +919,8 @@ class _Server:
         for k in range(n_steps):
             t = k * period
             self.step_k = k
+            if self.services.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
+                self._commit_settings(t)
             if not realtime:
                 tclock.us = int((epoch_s + t) * 1e6)
             rpm_now = plant.rotor_rpm
@@ -895,10 +974,10 @@ class _Server:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
                     handle(poll())
                     if (self.rx_new and self._sample_of(self.rx_usec) >= timeout_k) if link else (
-                            self.cmd_new and self.cmd_sample >= timeout_k):
+                            self.answer_sample >= timeout_k):  # issue 13: any commander answer since, even too old
                         free = False
                         self.lockstep_resumes += 1
-                        answered = self._sample_of(self.rx_usec) * period if link else self.cmd_time_s
+                        answered = self._sample_of(self.rx_usec) * period if link else self.answer_sample * period
                         logs.event(t, "lockstep_resumed", {"answered_t_s": answered})
                     else:
                         self.free_steps += 1
@@ -988,6 +1067,7 @@ class _Server:
             tclock.us = int((self.epoch_s + self.steps_done * period) * 1e6)
 
     def _transition(self, t: float, old: StaleState, new: StaleState, arrival_k: int) -> None:
+        self._motors_fresh = new is StaleState.FRESH
         if new is StaleState.FRESH:
             self.logs.event(t, "fresh", {"from": old.name.lower(), "first": old is StaleState.WAITING})
         else:
@@ -1051,8 +1131,10 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
-            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commanders)],
-            "commanders_from": "allow-list" if self.o.allow is not None else "first peer heartbeat",
+            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commander.commanders)],
+            "commanders_from": self.commander.source,
+            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.commander.heard_ids.items())},  # issue 13
+            "clients": self.services.summary(),  # issue 13: parameters, commands, forwarded messages
             "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,
@@ -1232,7 +1314,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                    help="override a scenario field before validation, e.g. --set duration_s=5 (YAML value); repeatable")
     p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
                    help="accept rotor commands only from this MAVLink system:component (repeatable); "
-                        "default: only from the first peer whose HEARTBEAT is heard")
+                        "default: only from the first MAV_TYPE_ONBOARD_CONTROLLER heard (never a ground station)")
     add_key_argument(p, "sign everything sent, refuse unsigned, wrongly signed and replayed frames")
     p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
 

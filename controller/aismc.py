@@ -140,6 +140,13 @@ class _Axis:
     )
 
     def __init__(self, g: AISMCGains, i: int, inertia: float, wrap: bool, p: AxisParams):
+        self.inertia = inertia
+        self.wrap = wrap
+        self.configure(g, i, p)
+        self.reset()
+
+    def configure(self, g: AISMCGains, i: int, p: AxisParams) -> None:
+        """Take the gains of axis ``i`` from ``g`` and ``p``; the states (integrals, estimates) are kept."""
         self.l1, self.l2, self.c, self.K = g.lambda1[i], g.lambda2[i], g.c[i], g.K[i]
         self.a = self.l1 + self.c
         # Constant products of the law, formed once (the same products, so the same bits, as inline):
@@ -147,7 +154,6 @@ class _Axis:
         self.beta_e = self.c * self.l2
         self.gamma3_a = p.gamma[3] * self.a  # Theta{3,4}_hat_dot = gamma{3,4} a |sigma|
         self.gamma4_a = p.gamma[4] * self.a
-        self.inertia = inertia
         self.eps = p.boundary_layer
         self.dz = p.dead_zone
         self.gamma = p.gamma
@@ -156,10 +162,9 @@ class _Axis:
         self.leak = g.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
-        self.wrap = wrap
         self.model_accel = g.accel_estimate == "model"
         self.accel_wc = 2.0 * math.pi * g.accel_filter_hz
-        self.reset()
+        self._exp_dt = 0.0  # the cached exp(-a dt) products depend on a: recomputed at the next step
 
     def reset(self) -> None:
         self.u = 0.0  # integrated torque, N m
@@ -321,6 +326,7 @@ class AISMC:
         self.gains = gains
         self.inertia = tuple(float(j) for j in inertia_kg_m2)
         self._max_dt = gains.max_dt_s
+        self._vehicle = vehicle  # kept for set_gains: 'auto' fields are derived from it
         params, self.derived = axis_params(gains, self.inertia, vehicle)
         self.axis_params = params  # what each axis runs with (explicit gains and derived values)
         self._axes = (
@@ -333,6 +339,15 @@ class AISMC:
             for name in ("sigma", "s", "theta0", "theta1", "theta2", "theta3", "theta4")
         )
         self.reset()
+
+    def set_gains(self, gains: AISMCGains) -> None:
+        """Use ``gains`` from the next update on (live tuning; ``'auto'`` fields derived again); the states
+        and estimates carry over."""
+        params, derived = axis_params(gains, self.inertia, self._vehicle)
+        self.gains, self.axis_params, self.derived = gains, params, derived
+        self._max_dt = gains.max_dt_s
+        for i, ax in enumerate(self._axes):
+            ax.configure(gains, i, params[i])
 
     def reset(self) -> None:
         for ax in self._axes:

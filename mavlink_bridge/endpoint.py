@@ -143,7 +143,7 @@ class MessageCodec:
         self._tail_arrays = tuple(slice(a, b) for a, b in self._plan if b is not None) if tail else ()
 
     @classmethod
-    def for_class(cls, msg_class: Any, crc: Callable[[bytes, int], int]) -> "MessageCodec | None":
+    def for_class(cls, msg_class: Any, crc: Callable[[bytes, int], int]) -> MessageCodec | None:
         try:
             return cls(msg_class, crc)
         except ValueError:
@@ -332,7 +332,7 @@ class Endpoint:
         self._readable: Callable[[int], list] | None = None  # poll(0) of the socket
 
     # -- lifecycle ---------------------------------------------------------------------------------
-    def start(self) -> "Endpoint":
+    def start(self) -> Endpoint:
         if self.scheme in ("udpin", "tcpin"):
             _probe_bind(self.url, self.scheme, self.host, self.port)
         try:
@@ -401,7 +401,7 @@ class Endpoint:
                 self._sock = None
                 self._readable = None
 
-    def __enter__(self) -> "Endpoint":
+    def __enter__(self) -> Endpoint:
         return self.start()
 
     def __exit__(self, *exc: object) -> None:
@@ -551,6 +551,19 @@ class Endpoint:
         self.stats["sent"] += 1
         if self._tlog is not None:
             self._tlog.write(_STAMP.pack(self.clock_us()) + buf)
+
+    def forward(self, msg: Any) -> None:
+        """Send a received message on as it came (its sender's ids, sequence number and signature): what
+        a router does. Logged to the tlog and counted as ``forwarded``."""
+        buf = msg.get_msgbuf()
+        try:
+            self._write(bytes(buf))
+        except OSError as exc:
+            self.stats[f"send_error_{exc.errno}"] += 1
+            return
+        self.stats["forwarded"] += 1
+        if self._tlog is not None:
+            self._tlog.write(_STAMP.pack(self.clock_us()) + bytes(buf))
 
     def send_many(self, msgs: list[Any]) -> None:
         """Pack ``msgs`` and send them with one write: over UDP, one datagram holding every frame.

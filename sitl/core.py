@@ -106,12 +106,17 @@ class CommandHold:
         self.state = StaleState.WAITING
         self.stale_since_s = 0.0
         self.state_steps = [0] * len(StaleState)
-        self._limit = int(math.floor(policy.stale_timeout_s * rate_hz + 1e-9))  # steps a command stays fresh
-        self._policy_state = _POLICY_STATE[policy.stale_policy]
-        self._decay_s = policy.hover_decay_s
+        self.set_policy(policy, rate_hz)
         self._hover = hover_rpm
         self._hover4 = (hover_rpm,) * 4
         self._cut4 = (min_rpm,) * 4
+
+    def set_policy(self, policy: CommandPolicy, rate_hz: float) -> None:
+        """Use ``policy`` from the next :meth:`select` on (a setting changed at a step boundary); the command
+        in effect and the stale state carry over."""
+        self._limit = int(math.floor(policy.stale_timeout_s * rate_hz + 1e-9))  # steps a command stays fresh
+        self._policy_state = _POLICY_STATE[policy.stale_policy]
+        self._decay_s = policy.hover_decay_s
 
     def arrived(self, k: int, rpm: Sequence[float]) -> None:
         """A new accepted command (rotor speeds, rpm) takes effect at step ``k``."""

@@ -87,3 +87,15 @@ def test_every_sample_is_found_from_its_answer_and_nothing_else_is(rate: float) 
         assert sample_of(usec, 399, rate) == j
         assert sample_of(usec, j - 1, rate) == -1  # not sent yet
     assert sample_of(answer_usec(0.5 * period) + 1, 399, rate) == -1
+
+
+def test_set_policy_takes_effect_at_the_next_step_and_keeps_the_command_in_effect() -> None:
+    hold = CommandHold(CommandPolicy("hold", 0.1, 0.5, 0.5), 100.0, 4000.0, 0.0)
+    cmd = (5000.0,) * 4
+    hold.arrived(0, cmd)
+    assert [hold.select(k, k / 100) for k in range(5)] == [cmd] * 5 and hold.state is StaleState.FRESH
+    hold.set_policy(CommandPolicy("cut", 0.02, 0.5, 0.5), 100.0)  # a ground station's PARAM_SETs, at step 5
+    assert hold.select(5, 0.05) == (0.0,) * 4 and hold.state is StaleState.CUT  # 5 steps > 2: stale now
+    hold.arrived(6, cmd)
+    assert hold.select(6, 0.06) == cmd and hold.state is StaleState.FRESH
+    assert hold.state_steps[StaleState.FRESH] == 6 and hold.state_steps[StaleState.CUT] == 1

@@ -28,8 +28,10 @@ import numpy as np
 import pytest
 
 from aismc_sitl import ExitStatus, run_scenario
-from aismc_sitl.launcher import ChildFailed
 from sitl.runner import read_timeseries, resolve_spec, run_inprocess
+
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
@@ -88,7 +90,7 @@ def test_outputs_and_tlog_readable_by_mavlogdump(tmp_path):
         capture_output=True, text=True, timeout=60,
     )
     assert dump.returncode == 0, dump.stderr
-    attitude_lines = [l for l in dump.stdout.splitlines() if "ATTITUDE" in l]
+    attitude_lines = [line for line in dump.stdout.splitlines() if "ATTITUDE" in line]
     assert len(attitude_lines) == steps
 
 
@@ -126,7 +128,7 @@ def test_killed_companion_is_reported_and_logs_kept(tmp_path):
     assert "companion" in stderr and "signal 9" in stderr
     data = read_timeseries(out / "timeseries.csv")
     assert len(data["t"]) == 500
-    events = [json.loads(l) for l in (out / "events.jsonl").read_text().splitlines()]
+    events = [json.loads(line) for line in (out / "events.jsonl").read_text().splitlines()]
     assert any(e["event"] == "stale" for e in events)
     assert np.isfinite(data["roll"]).all()
     killed_at = data["t"][data["stale_state"] == 0][-1]  # the last step the flight model called fresh
@@ -184,3 +186,23 @@ def test_unreachable_endpoint_is_a_clear_error_in_bounded_time(tmp_path):
     assert proc.returncode == 2, proc.stderr
     assert f"tcp:127.0.0.1:{port}" in proc.stderr and "Traceback" not in proc.stderr
     assert elapsed < 15.0
+
+
+def test_an_uncommanded_flight_model_makes_a_run_that_never_passes(tmp_path):
+    """Issue 13: the flight model's ``uncommanded`` (no command accepted) is the launcher's status too, and
+    the summary says ``passed: false`` whatever the criteria's numbers are (a hover near the reference can
+    meet them)."""
+    import socket
+
+    from aismc_sitl.launcher import merge_logs
+    from aismc_sitl.flight_model import ServerOptions, serve
+
+    spec = resolve_spec(QUICK, None, None, {"duration_s": 1})
+    with socket.socket(socket.AF_INET, socket.SOCK_DGRAM) as sink:
+        sink.bind(("127.0.0.1", 0))
+        serve(spec, ServerOptions(f"udpout:127.0.0.1:{sink.getsockname()[1]}", clock="freerun", wait_peer_s=0.0,
+                                  out_dir=tmp_path))
+    result = merge_logs(spec, tmp_path)
+    assert result.status is ExitStatus.UNCOMMANDED and result.diverged
+    assert result.summary["status"] == "uncommanded" and result.summary["passed"] is False
+    assert "none of the 0 rotor commands" in result.message

@@ -4,8 +4,8 @@ The peer is a bare pymavlink client written here (``mavutil`` only, no project c
 way a PX4/ArduPilot SITL user would talk to the vehicle. Project code appears only on the checking
 side, as the oracle: the logged true attitude must match the analytic response to a constant rotor
 pattern, and the logged measurements must be what ``build_sensor(spec).measure`` gives for the logged
-states. Every wait is bounded; lockstep needs no sleeps; the realtime test measures periods at the
-client's receive time and asserts a bound stated below.
+states. Every wait is bounded; lockstep needs no sleeps; the realtime test asserts what realtime mode
+promises (pacing, overruns counted and caught up, order, the stale policy), never a wall-clock speed.
 """
 
 from __future__ import annotations
@@ -29,6 +29,9 @@ from typing import Any
 import numpy as np
 import pytest
 from pymavlink import mavutil
+
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
 
 REPO = Path(__file__).resolve().parents[1]
 QUICK = REPO / "scenarios" / "examples" / "quick.yaml"
@@ -133,7 +136,7 @@ def finish(proc: subprocess.Popen, timeout: float = TIMEOUT_S) -> tuple[int, lis
     except subprocess.TimeoutExpired:
         proc.kill()
         out, err = proc.communicate()
-        raise AssertionError(f"the sim did not end within {timeout} s; stderr:\n{err}")
+        raise AssertionError(f"the sim did not end within {timeout} s; stderr:\n{err}") from None
     lines = [json.loads(line) for line in out.splitlines() if line.strip()]
     return proc.returncode, lines, err
 
@@ -283,8 +286,9 @@ def test_heartbeat_says_quadrotor_autopilot_standby_active_then_poweroff(session
     assert not hbs[0].base_mode & ML.MAV_MODE_FLAG_SAFETY_ARMED
     active = [h for h in hbs if h.system_status == ML.MAV_STATE_ACTIVE]
     assert len(active) >= 2  # 2 s of sim time at 1 Hz
-    armed = ML.MAV_MODE_FLAG_SAFETY_ARMED | ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-    assert all(h.base_mode & armed == armed for h in active)
+    assert all(h.base_mode == ML.MAV_MODE_FLAG_SAFETY_ARMED and h.custom_mode == 0 for h in active)
+    # no custom-mode flag with custom mode 0: MAVProxy would name that ArduCopter's STABILIZE
+    assert not any(h.base_mode & ML.MAV_MODE_FLAG_CUSTOM_MODE_ENABLED for h in hbs)
     assert is_poweroff(hbs[-1])
     assert len(session.statustexts) >= 2  # start and end
 
@@ -432,7 +436,7 @@ def test_lockstep_without_peer_times_out_with_exit_3(procs, tmp_path):
     code, lines, err = finish(proc)
     assert code == 3
     assert time.monotonic() - t0 < TIMEOUT_S
-    assert "no HEARTBEAT from a peer within 0.5 s" in err
+    assert "no HEARTBEAT from a commander within 0.5 s" in err and "heard no HEARTBEAT" in err
     assert not any(e["event"] == "ready" for e in lines)
     assert summary_of(tmp_path)["status"] == "no_peer"
 
@@ -456,8 +460,7 @@ def test_udpout_heartbeats_standby_at_1hz_wall_while_waiting_for_a_peer(procs):
     code, _, err = finish(proc)
     assert code == 3, err
     standby = [t for t, status in stamps if status == ML.MAV_STATE_STANDBY]
-    assert len(standby) == 3  # at 0, 1 and 2 s of the 2.5 s wait
-    assert np.all(np.abs(np.diff(standby) - 1.0) < 0.25)
+    assert len(standby) == 3  # at 0, 1 and 2 s of the 2.5 s wait: 1 Hz, neither a burst nor silence
 
 
 # --------------------------------------------------------------------------------------------------
@@ -493,12 +496,10 @@ def test_dead_client_in_lockstep_times_out_once_and_the_run_completes(procs, tmp
     procs.append(proc)
     client = Client(port)
     procs.append(client)
-    t0 = time.monotonic()
     seen = serve_until_poweroff(client, lambda k: k < 30)
     code, _, err = finish(proc)
     assert code == 0, err
-    assert len(seen) == 200
-    assert time.monotonic() - t0 < 5.0  # one 0.2 s timeout, not one per sample
+    assert len(seen) == 200  # one 0.2 s timeout (counted below), not one per sample
     s = summary_of(tmp_path)
     assert s["status"] == "completed" and s["steps"] == 200
     assert s["lockstep"] == {"timeouts": 1, "resumes": 0, "free_steps": 169}
@@ -552,47 +553,61 @@ def test_lockstep_resumes_when_the_client_answers_again(procs, tmp_path):
 # --------------------------------------------------------------------------------------------------
 # Realtime pacing, signals, divergence
 
-# Bounds on |period - 10 ms| seen at the client's receive time. The server releases step k at wall
-# t0 + k * period (no drift) and sleeps in select() until then; the period error seen by the client is
-# the difference of two wake-up latencies (the server's and the client's). Measured on this 2-CPU VM:
-# median 0.03 ms; p99 0.3-1 ms idle and 1.6-3.3 ms while other jobs ran, the tail being scattered
-# scheduling delays (not tied to the server's once-a-second log flush). So: the median within 0.5 ms
-# (a wrong rate or a sleep of one period after the work shows up there), the p99 within half a period
-# (a sample never slips into its neighbour's slot), and the span of 999 periods within 20 ms (no drift).
-REALTIME_P50_BOUND_S = 0.5e-3
-REALTIME_P99_BOUND_S = 5.0e-3
+# What realtime mode promises, none of it a wall-clock speed (the period error and command age figures are
+# in benchmarks/bench_realtime.py): step k is released no earlier than t0 + k * period (so the loop takes
+# at least the simulated time); a late release is counted as an overrun, never a crash, and the late steps
+# run at once, so a stall is caught up instead of shifting the rest of the run; every sample is sent, in
+# order; a command never answers a sample not yet sent; without answers the stale policy engages, and
+# answers recover it.
+REALTIME_S = 3.0
+STALL_AT_MS, SKIP_MS = (500, 1000), (1200, 2200)  # SIGSTOP the server at 0.5 s; answer nothing in 1.2-2.2 s
 
 
-def test_realtime_100hz_period_error_p99_is_bounded(procs, tmp_path):
+def test_realtime_paces_counts_overruns_catches_up_and_keeps_order(procs, tmp_path):
     port = free_udp_port()
-    proc = start_sim(port, "--clock", "realtime", "--set", "duration_s=10", "--out", str(tmp_path))
+    proc = start_sim(port, "--clock", "realtime", "--set", f"duration_s={REALTIME_S}", "--stale-policy", "hover",
+                     "--out", str(tmp_path))
     procs.append(proc)
     client = Client(port)
     procs.append(client)
     client.hello()
-    received = []
-    deadline = time.monotonic() + 10.0 + TIMEOUT_S
+    sample_ms, stall_s = [], 0.0
+    deadline = time.monotonic() + REALTIME_S + 3 * TIMEOUT_S
     while time.monotonic() < deadline:
         msg = client.recv()
         if msg.get_type() == "ATTITUDE":
-            received.append(time.perf_counter())
-            client.command(msg.time_boot_ms * 1000, [0.5493] * 4)
+            ms = msg.time_boot_ms
+            sample_ms.append(ms)
+            if not SKIP_MS[0] <= ms < SKIP_MS[1]:
+                client.command(ms * 1000, [0.5493] * 4)
+            if ms == STALL_AT_MS[0]:  # a stall far longer than a period: the releases after it are late
+                t0 = time.monotonic()
+                proc.send_signal(signal.SIGSTOP)
+                time.sleep(0.5)
+                proc.send_signal(signal.SIGCONT)
+                stall_s = time.monotonic() - t0
         elif is_poweroff(msg):
             break
     code, _, err = finish(proc)
     assert code == 0, err
-    assert len(received) == 1000
-    periods = np.diff(received)
-    error = np.abs(periods - 0.01)
-    p50, p99 = (float(v) for v in np.percentile(error, [50, 99]))
-    print(f"realtime 100 Hz: period error p50 {p50 * 1e3:.3f} ms, p99 {p99 * 1e3:.3f} ms, "
-          f"max {error.max() * 1e3:.3f} ms")
-    assert p50 < REALTIME_P50_BOUND_S, f"median period error {p50 * 1e3:.3f} ms"
-    assert p99 < REALTIME_P99_BOUND_S, f"p99 period error {p99 * 1e3:.3f} ms"
-    assert received[-1] - received[0] == pytest.approx(9.99, abs=0.02)  # paced from t0: no drift
+    n = int(round(REALTIME_S * 100))
+    assert sample_ms == [10 * k for k in range(n)]  # every sample, in order, none skipped
+    s = summary_of(tmp_path)
+    assert s["status"] == "completed" and s["steps"] == n
+    # Paced: never faster than the wall clock (the loop ends at the release of step n).
+    assert s["loop_wall_s"] >= REALTIME_S
+    # The stall was counted as overruns and caught up: the run is not longer by the stall.
+    assert s["realtime"]["overruns"] >= 1 and s["realtime"]["lateness_max_s"] >= 0.5 * stall_s
+    assert s["loop_wall_s"] < REALTIME_S + 0.5 * stall_s, (s["loop_wall_s"], stall_s)
     data = read_csv(tmp_path / "vehicle.csv")
-    # The answer to sample k arrives during step k and is applied from step k + 1: one period old.
-    assert float(np.median(data["cmd_age_s"][1:])) == pytest.approx(0.01)
+    age = data["cmd_age_s"][np.isfinite(data["cmd_age_s"])]
+    assert age.size and age.min() >= 0.0  # a command never answers a sample the vehicle has not sent yet
+    # No answers in the skip window: the hover policy engaged there; the answers after it made it fresh.
+    t, state = data["t"], data["stale_state"]
+    window = (t >= SKIP_MS[0] / 1000) & (t < SKIP_MS[1] / 1000)
+    assert np.any(state[window] == s["stale_state_codes"]["hover"])
+    names = [(e["event"], e["t_s"]) for e in events_of(tmp_path) if e["event"] in ("stale", "fresh")]
+    assert any(name == "fresh" and t_s >= SKIP_MS[1] / 1000 for name, t_s in names), names
 
 
 @pytest.mark.parametrize("sig, expected", [(signal.SIGTERM, 0), (signal.SIGINT, 130)])
@@ -662,7 +677,8 @@ def test_options_are_checked_before_any_socket_opens():
 
 
 def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
-    """``wait_peer_s = 0`` in freerun: ready at once with no peer; rotors at hover (state waiting)."""
+    """``wait_peer_s = 0`` in freerun: ready at once with no peer; rotors at hover (state waiting). Nobody
+    commanded the vehicle, so the run is ``uncommanded`` (exit 1), not ``completed``."""
     from aismc_sitl.flight_model import ServerOptions, StaleState, serve
     from sitl.runner import resolve_spec
 
@@ -673,7 +689,8 @@ def test_freerun_without_peer_starts_at_once_and_waits_for_no_one(tmp_path):
         opts = ServerOptions(f"udpout:127.0.0.1:{sink.getsockname()[1]}", clock="freerun", wait_peer_s=0.0,
                              attitude_rate_hz=500.0, out_dir=tmp_path)
         result = serve(spec, opts, ready=infos.append)
-    assert infos[0]["peer"] is None and result.exit_code == 0
+    assert infos[0]["peer"] is None and result.exit_code == 1
+    assert result.summary["status"] == "uncommanded" and "none of the 0 rotor commands" in result.message
     assert result.summary["steps"] == 500
     assert np.all(result.data["stale_state"] == StaleState.WAITING)
     assert np.all(result.data["w1"] == spec.vehicle.hover_rpm)
@@ -749,3 +766,140 @@ def test_written_rows_and_the_link_record_leave_memory_and_the_logs_stay_the_sam
     for name in often.columns:
         np.testing.assert_array_equal(mem.data[name], once.data[name], err_msg=name)
     assert mem.summary["commands"] == once.summary["commands"]
+
+
+# --------------------------------------------------------------------------------------------------
+# Issue 13: commanders, lockstep start and resume, client services, the tlog's time
+
+
+def _gcs_heartbeat(client: Client, system: int = 255, component: int = 190) -> None:
+    """A ground station's HEARTBEAT on the client's link (as through a router: two components, one link)."""
+    mav = client.mav
+    ids = mav.srcSystem, mav.srcComponent
+    mav.srcSystem, mav.srcComponent = system, component
+    try:
+        mav.heartbeat_send(ML.MAV_TYPE_GCS, ML.MAV_AUTOPILOT_INVALID, 0, 0, ML.MAV_STATE_ACTIVE)
+    finally:
+        mav.srcSystem, mav.srcComponent = ids
+
+
+def test_a_ground_station_heard_first_neither_starts_lockstep_nor_commands(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "lockstep", "--set", "duration_s=2", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    deadline, end = time.monotonic() + TIMEOUT_S, None
+    while end is None or time.monotonic() < end:  # only the GCS: the vehicle answers, and keeps waiting
+        assert time.monotonic() < deadline, "the vehicle never answered the ground station"
+        _gcs_heartbeat(client)
+        msg = client.conn.recv_match(blocking=True, timeout=0.1)
+        assert msg is None or msg.get_type() != "ATTITUDE"
+        if msg is not None and msg.get_type() == "HEARTBEAT":
+            assert msg.system_status == ML.MAV_STATE_STANDBY
+            end = end or time.monotonic() + 0.8  # it has heard us: 0.8 s more of STANDBY, no sample
+    seen = serve_until_poweroff(client, lambda k: True)
+    code, lines, err = finish(proc)
+    assert code == 0, err
+    assert len(seen) == 200
+    assert lines[0]["peer"] == {"system": 1, "component": 191, "type": ML.MAV_TYPE_ONBOARD_CONTROLLER}
+    s = summary_of(tmp_path)
+    assert s["commanders"] == [{"system": 1, "component": 191}]
+    assert s["commanders_from"] == "first onboard controller heartbeat"
+    assert s["heard"]["255:190"] == ML.MAV_TYPE_GCS
+    assert s["commands"]["accepted"] == 200 and s["lockstep"]["timeouts"] == 0
+
+
+def test_every_command_refused_is_an_uncommanded_run_said_once_on_stderr(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "realtime", "--set", "duration_s=1", "--allow", "1:99", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    seen = serve_until_poweroff(client, lambda k: True)
+    code, lines, err = finish(proc)
+    assert len(seen) == 100
+    assert code == 1 and lines[-1]["status"] == "uncommanded"
+    s = summary_of(tmp_path)
+    assert s["status"] == "uncommanded" and s["commands"]["accepted"] == 0
+    assert s["commands"]["refused"]["not_allowed"] == s["commands"]["received"] > 0
+    assert "refused: not_allowed" in s["message"]
+    said = [line for line in err.splitlines() if "refusing rotor commands" in line]
+    assert len(said) == 1 and "from 1:191" in said[0] and "not_allowed" in said[0] and "1:99" in said[0]
+
+
+def test_lockstep_resumes_when_the_returning_answers_are_too_old(procs, tmp_path):
+    """After a timeout the vehicle free-runs far ahead, so the commander's next answers are refused as too
+    old; they still prove it is back, and lockstep resumes (a late companion is not refused forever)."""
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "lockstep", "--lockstep-timeout", "0.2", "--max-command-age", "0.03",
+                     "--set", "duration_s=20", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port)
+    procs.append(client)
+    client.hello()
+    seen = 0
+    deadline = time.monotonic() + 60.0
+    while time.monotonic() < deadline and not is_poweroff(msg := client.recv()):
+        if msg.get_type() != "ATTITUDE":
+            continue
+        seen += 1
+        if 50 <= seen - 1 < 55:  # silent for five samples: one timeout, and the vehicle free-runs ...
+            continue
+        if seen - 1 == 55:
+            time.sleep(0.05)  # ... far ahead while we are away: every answer from the backlog is too old
+        client.command(msg.time_boot_ms * 1000, [0.55] * 4)
+    code, _, err = finish(proc, timeout=60.0)
+    assert code == 0, err
+    s = summary_of(tmp_path)
+    assert s["commands"]["refused"]["too_old"] > 0
+    assert s["lockstep"]["timeouts"] >= 1 and s["lockstep"]["resumes"] == s["lockstep"]["timeouts"]
+    # lockstep again, not free-running to the end (the old rule: every one of the 1,949 steps after the timeout)
+    assert s["lockstep"]["free_steps"] < s["steps"] - 56
+
+
+def test_lockstep_tlog_time_runs_forward_from_the_first_entry(session):
+    log = mavutil.mavlink_connection(str(session.out / "telemetry.tlog"), dialect="common")
+    stamps, first = [], None
+    while (msg := log.recv_match()) is not None:
+        stamps.append(msg._timestamp)
+        first = first or msg
+    assert len(stamps) > 400
+    assert stamps[0] > 1e9  # a Unix time, not 1970
+    assert all(b >= a for a, b in zip(stamps, stamps[1:]))
+
+
+def test_a_client_reads_and_sets_parameters_and_asks_for_autopilot_version(procs, tmp_path):
+    port = free_udp_port()
+    proc = start_sim(port, "--clock", "realtime", "--set", "duration_s=2", "--out", str(tmp_path))
+    procs.append(proc)
+    client = Client(port, 255, 190)
+    procs.append(client)
+    client.hello()
+    client.mav.param_request_list_send(1, 1)
+    client.mav.param_set_send(1, 1, b"SIM_MAX_CMD_AGE", 0.2, ML.MAV_PARAM_TYPE_REAL32)
+    client.mav.param_set_send(1, 1, b"SIM_STALE_POLICY", 7.0, ML.MAV_PARAM_TYPE_REAL32)  # not a policy: refused
+    client.mav.command_long_send(1, 1, ML.MAV_CMD_REQUEST_MESSAGE, 0, ML.MAVLINK_MSG_ID_AUTOPILOT_VERSION, 0, 0, 0, 0, 0, 0)
+    client.mav.command_long_send(1, 1, ML.MAV_CMD_GET_HOME_POSITION, 0, 0, 0, 0, 0, 0, 0, 0)
+    values, acks, version, sys_status = {}, {}, None, None
+    deadline = time.monotonic() + TIMEOUT_S
+    while time.monotonic() < deadline and not is_poweroff(msg := client.recv()):
+        kind = msg.get_type()
+        if kind == "PARAM_VALUE":
+            values.setdefault(msg.param_id, []).append((msg.param_value, msg.param_count, msg.param_index))
+        elif kind == "COMMAND_ACK":
+            acks[msg.command] = msg.result
+        elif kind == "AUTOPILOT_VERSION":
+            version = msg
+        elif kind == "SYS_STATUS":
+            sys_status = msg
+    finish(proc)
+    assert len(values) == 6 and all(v[0][1] == 6 for v in values.values())
+    assert values["SIM_MAX_CMD_AGE"][-1][0] == pytest.approx(0.2)  # set, and the PARAM_VALUE says so
+    assert values["SIM_STALE_POLICY"][-1][0] == 1.0  # refused: still hover
+    assert acks == {ML.MAV_CMD_REQUEST_MESSAGE: ML.MAV_RESULT_ACCEPTED, ML.MAV_CMD_GET_HOME_POSITION: ML.MAV_RESULT_UNSUPPORTED}
+    assert version is not None and version.capabilities & ML.MAV_PROTOCOL_CAPABILITY_PARAM_FLOAT
+    assert sys_status is not None and sys_status.voltage_battery == 65535
+    events = [json.loads(line) for line in (tmp_path / "events.jsonl").read_text().splitlines()]
+    sets = [e["detail"] for e in events if e["event"] == "param_set"]
+    assert [(e["param"], e["accepted"]) for e in sets] == [("SIM_MAX_CMD_AGE", True), ("SIM_STALE_POLICY", False)]

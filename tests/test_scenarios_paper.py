@@ -5,7 +5,7 @@ Bounds are our measurements with margin (see docs/reproduction.md for the number
 
 from __future__ import annotations
 
-from functools import lru_cache
+from functools import cache
 from pathlib import Path
 
 import numpy as np
@@ -24,7 +24,7 @@ AXES = ("roll", "pitch", "yaw")
 AISMC_PRESETS = ("aismc", "aismc:robust")
 
 
-@lru_cache(maxsize=None)
+@cache
 def run(scenario: int, controller: str):
     return run_scenario(SCENARIOS[scenario], controller=controller)
 
@@ -109,6 +109,7 @@ def noisy_runs():
     return {c: run_scenario(NOISY, controller=c) for c in ("aismc:robust", "aismc")}
 
 
+@pytest.mark.slow
 def test_robust_preset_bounded_for_300s_with_noise(noisy_runs):
     result = noisy_runs["aismc:robust"]
     assert result.status is ExitStatus.COMPLETED, result.message
