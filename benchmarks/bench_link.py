@@ -14,12 +14,12 @@ from __future__ import annotations
 import argparse
 import time
 
-from mavlink_bridge.link import DirectionSpec, LinkDirection
+from mavlink_bridge.link import LINK_STREAMS, DirectionSpec, LinkDirection
 
 
 def pass_through_us(n: int, record: bool) -> float:
     """Wall time per message (us) of ``n`` submit + pop_due pairs on an ideal direction."""
-    link = LinkDirection(DirectionSpec(), 0, record=record)
+    link = LinkDirection(DirectionSpec(), 0, stream=LINK_STREAMS["down"], record=record)
     data = bytes(40)
     start = time.perf_counter()
     for k in range(n):
