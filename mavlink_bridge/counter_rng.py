@@ -4,8 +4,12 @@ Contract: ``uniform(seed, stream, counter)`` is a float in [0, 1) and ``normal(s
 standard normal variate, for integer ``seed`` (any Python int, reduced mod 2**64), a small integer
 ``stream`` (one of the ``STREAM_*`` constants) and a non-negative integer ``counter`` (< 2**56). The
 batched forms take numpy arrays (``seed`` and ``counter`` broadcast, uint64) and return float64 arrays;
-the scalar forms return floats and give the same bits as the batched ones (they run the same numpy code
-on one element). No state, no global random state: a draw never depends on how many draws came before,
+the scalar forms return floats and give the same bits as the batched ones. The scalar hash is plain
+Python integer arithmetic (exact, so the same bits as numpy's uint64 arithmetic, and about 20 times
+faster than numpy on one element); the transcendental part of a normal (``log1p``, ``cos``) stays numpy
+on an array, because numpy's vectorised ``log1p`` is not libm's (it differs in the last bit for some
+inputs on AVX-512 machines). Per-step callers precompute the key once (:func:`key`) and draw with
+:func:`uniform_at` and :func:`normals_at`. No state, no global random state: a draw never depends on how many draws came before,
 on how the vehicles of a batch are grouped, or on the process it runs in.
 
 Generator: SplitMix64 (Steele, Lea and Flood, OOPSLA 2014), which is counter-based by construction: its
@@ -17,6 +21,8 @@ A normal takes two uniforms, at counters ``2 c`` and ``2 c + 1`` of the same str
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 
 __all__ = [
@@ -26,6 +32,9 @@ __all__ = [
     "STREAM_PARAMETERS",
     "STREAM_SAMPLE_SEED",
     "counter",
+    "key",
+    "uniform_at",
+    "normals_at",
     "uniform",
     "normal",
     "uniform_array",
@@ -92,11 +101,57 @@ def normal_array(seed: int | np.ndarray, stream: int, ctr: int | np.ndarray) -> 
     return np.sqrt(-2.0 * np.log1p(-u1)) * np.cos(_TWO_PI * u2)
 
 
+# The same constants as Python ints, for the scalar forms.
+_G, _P1, _P2, _K = int(_GAMMA), int(_M1), int(_M2), int(_STREAM_K)
+
+
+def _mix64_int(z: int) -> int:
+    z = ((z ^ (z >> 30)) * _P1) & _MASK
+    z = ((z ^ (z >> 27)) * _P2) & _MASK
+    return z ^ (z >> 31)
+
+
+def key(seed: int, stream: int) -> int:
+    """The generator's key for ``(seed, stream)`` as a Python int (what :func:`uniform_at` takes)."""
+    return _mix64_int(_mix64_int(int(seed) & _MASK) ^ ((stream * _K) & _MASK))
+
+
+def uniform_at(k: int, ctr: int) -> float:
+    """The uniform at counter ``ctr`` of the key ``k`` (:func:`key`): :func:`uniform_array`'s bits, in pure
+    Python (a few hundred ns)."""
+    z = (k + _G * (ctr + 1)) & _MASK
+    z = ((z ^ (z >> 30)) * _P1) & _MASK
+    z = ((z ^ (z >> 27)) * _P2) & _MASK
+    return ((z ^ (z >> 31)) >> 11) * _TO_UNIT
+
+
+_log1p, _cos, _asarray, _msqrt = np.log1p, np.cos, np.asarray, math.sqrt
+
+
+def normals_at(k: int, ctr: int, n: int) -> list[float]:
+    """The ``n`` standard normals at counters ``ctr .. ctr + n - 1`` of the key ``k``: :func:`normal_array`'s
+    bits. The uniforms (:func:`uniform_at` inlined) and the exactly rounded operations (negation, products,
+    ``sqrt``) are Python floats; ``log1p`` and ``cos`` are numpy's, each on one array."""
+    m1, m2 = [], []
+    z0 = k + _G * (2 * ctr + 1)
+    for _ in range(n):  # counters 2 c (u1) and 2 c + 1 (u2) of each normal c
+        z = z0 & _MASK
+        z = ((z ^ (z >> 30)) * _P1) & _MASK
+        z = ((z ^ (z >> 27)) * _P2) & _MASK
+        m1.append(-(((z ^ (z >> 31)) >> 11) * _TO_UNIT))
+        z = (z0 + _G) & _MASK
+        z = ((z ^ (z >> 30)) * _P1) & _MASK
+        z = ((z ^ (z >> 27)) * _P2) & _MASK
+        m2.append(_TWO_PI * (((z ^ (z >> 31)) >> 11) * _TO_UNIT))
+        z0 += 2 * _G
+    return [_msqrt(-2.0 * a) * b for a, b in zip(_log1p(_asarray(m1)).tolist(), _cos(_asarray(m2)).tolist())]
+
+
 def uniform(seed: int, stream: int, ctr: int) -> float:
     """:func:`uniform_array` for one draw, as a float (the same bits)."""
-    return float(uniform_array(seed, stream, np.array([ctr], dtype=np.uint64))[0])
+    return uniform_at(key(seed, stream), int(ctr))
 
 
 def normal(seed: int, stream: int, ctr: int) -> float:
     """:func:`normal_array` for one draw, as a float (the same bits)."""
-    return float(normal_array(seed, stream, np.array([ctr], dtype=np.uint64))[0])
+    return normals_at(key(seed, stream), int(ctr), 1)[0]
