@@ -57,6 +57,11 @@ __all__ = [
     "holding_tilt_rad",
     "describe",
     "TILT_AXES",
+    "entry",
+    "check_name",
+    "conclude",
+    "tilt_rad",
+    "empty_window_entry",
 ]
 
 #: Outcomes of a criterion; a run's verdict is PASSED or FAILED. Defined here only.
@@ -134,7 +139,7 @@ def window_bounds(spec: ScenarioSpec, window: WindowSpec) -> tuple[float, float]
 # One criterion over one signal
 
 
-def _entry(name: str, window: tuple[float, float] | None, bound: Any, value: Any, unit: str,
+def entry(name: str, window: tuple[float, float] | None, bound: Any, value: Any, unit: str,
            broken_s: float | None, outcome: str | None = None, note: str = "") -> dict[str, Any]:
     if outcome is None:
         outcome = FAILED if broken_s is not None else PASSED
@@ -208,10 +213,10 @@ def _default_entries(run: _Run, completed: bool) -> list[dict[str, Any]]:
     d = crit.default
     out: list[dict[str, Any]] = []
     if crit.must_not_diverge:
-        out.append(_entry("must_not_diverge", None, False, not completed, "", None if completed else
+        out.append(entry("must_not_diverge", None, False, not completed, "", None if completed else
                           (float(t[-1]) if len(t) else 0.0), note="" if completed else "the run did not reach its end"))
     else:
-        out.append(_entry("must_not_diverge", None, False, not completed, "", None, NOT_APPLICABLE,
+        out.append(entry("must_not_diverge", None, False, not completed, "", None, NOT_APPLICABLE,
                           note=f"loosened: {crit.loosened_because}"))
     end = spec.duration_s
     if d.settle_s < end:
@@ -224,21 +229,21 @@ def _default_entries(run: _Run, completed: bool) -> list[dict[str, Any]]:
             for axis in TILT_AXES:
                 e = np.abs(run.errors[axis][m])
                 value, broken = _max_bound(e, tw, d.peak_error_rad)
-                out.append(_entry(f"default.peak_error.{axis}", window, d.peak_error_rad, value, "rad", broken))
+                out.append(entry(f"default.peak_error.{axis}", window, d.peak_error_rad, value, "rad", broken))
                 value, broken = _sliding_rms(e, tw, n, d.sustained_error_rad)
-                out.append(_entry(f"default.sustained_error.{axis}", window, d.sustained_error_rad, value,
+                out.append(entry(f"default.sustained_error.{axis}", window, d.sustained_error_rad, value,
                                   f"rad RMS over {d.sustained_window_s:g} s", broken))
         else:
-            out.append(_entry("default.error", window, None, None, "rad", None, NOT_APPLICABLE,
+            out.append(entry("default.error", window, None, None, "rad", None, NOT_APPLICABLE,
                               note="no samples after settle_s (the run ended first)"))
     else:
-        out.append(_entry("default.error", None, None, None, "rad", None, NOT_APPLICABLE,
+        out.append(entry("default.error", None, None, None, "rad", None, NOT_APPLICABLE,
                           note=f"the run ({end:g} s) is not longer than settle_s ({d.settle_s:g} s)"))
     bound = d.max_tilt_rad if d.max_tilt_rad is not None else holding_tilt_rad(spec.vehicle)
     if len(t):
-        tilt = np.arccos(np.clip(np.cos(run.data["roll"]) * np.cos(run.data["pitch"]), -1.0, 1.0))
+        tilt = tilt_rad(run.data["roll"], run.data["pitch"])
         value, broken = _max_bound(tilt, t, bound)
-        out.append(_entry("default.max_tilt", (0.0, end), bound, value, "rad", broken))
+        out.append(entry("default.max_tilt", (0.0, end), bound, value, "rad", broken))
     return out
 
 
@@ -259,10 +264,10 @@ def _tracking(run: _Run, c: TrackingCriterion, window: tuple[float, float], pref
     for axis, bound in c.max_rms_error_rad.items():
         e = run.errors[axis][m]
         mean, broken = _mean_bound(e * e, tw, bound * bound)
-        out.append(_entry(f"{prefix}rms_error.{axis}", window, bound, math.sqrt(mean), "rad", broken))
+        out.append(entry(f"{prefix}rms_error.{axis}", window, bound, math.sqrt(mean), "rad", broken))
     for axis, bound in c.max_abs_error_rad.items():
         value, broken = _max_bound(np.abs(run.errors[axis][m]), tw, bound)
-        out.append(_entry(f"{prefix}abs_error.{axis}", window, bound, value, "rad", broken))
+        out.append(entry(f"{prefix}abs_error.{axis}", window, bound, value, "rad", broken))
     return out
 
 
@@ -271,7 +276,7 @@ def _settling_entries(run: _Run, c: SettlingCriterion, window: tuple[float, floa
     out = []
     for axis, band in c.band_rad.items():
         settled, broken = _settling(run.errors[axis][m], run.t[m], band, window[0], c.within_s)
-        out.append(_entry(f"{prefix}settling.{axis}", window, c.within_s, settled, f"s to within {band:g} rad",
+        out.append(entry(f"{prefix}settling.{axis}", window, c.within_s, settled, f"s to within {band:g} rad",
                           broken))
     return out
 
@@ -290,12 +295,12 @@ def _chattering_entries(run: _Run, c: ChatteringCriterion, window: tuple[float, 
             bound = c.max_rms_hf_nm[axis]
             hf = u - moving_average(u, tw)
             _mean, broken = _mean_bound(hf * hf, tw, bound * bound)
-            out.append(_entry(f"{prefix}rms_hf.{axis}", window, bound, values["rms_hf"], "N m", broken))
+            out.append(entry(f"{prefix}rms_hf.{axis}", window, bound, values["rms_hf"], "N m", broken))
         if axis in c.max_tv_per_s_nm:
             bound = c.max_tv_per_s_nm[axis]
             du = np.abs(np.diff(u, prepend=u[:1]))
             broken = _first(np.cumsum(du) > bound * duration, tw)
-            out.append(_entry(f"{prefix}tv_per_s.{axis}", window, bound, values["tv_per_s"], "N m/s", broken))
+            out.append(entry(f"{prefix}tv_per_s.{axis}", window, bound, values["tv_per_s"], "N m/s", broken))
     return out
 
 
@@ -306,7 +311,7 @@ def _saturation_entries(run: _Run, c: SaturationCriterion, window: tuple[float, 
     for axis, bound in c.max_fraction.items():
         sat = (np.asarray(run.data[f"sat_{axis}"], dtype=float)[m] != 0.0).astype(float)
         value, broken = _mean_bound(sat, tw, bound)
-        out.append(_entry(f"{prefix}saturated_fraction.{axis}", window, bound, value, "", broken))
+        out.append(entry(f"{prefix}saturated_fraction.{axis}", window, bound, value, "", broken))
     return out
 
 
@@ -318,18 +323,18 @@ def _estimate_entries(run: _Run, c: EstimateCriterion, window: tuple[float, floa
     for column, (lo, hi) in c.ranges.items():
         name = f"{prefix}estimate.{column}"
         if running != c.controller:
-            out.append(_entry(name, window, [lo, hi], None, "", None, NOT_APPLICABLE,
+            out.append(entry(name, window, [lo, hi], None, "", None, NOT_APPLICABLE,
                               note=f"for controller {c.controller}; this run is {running}"))
             continue
         if column not in run.data:
-            out.append(_entry(name, window, [lo, hi], None, "", float(window[0]), FAILED,
+            out.append(entry(name, window, [lo, hi], None, "", float(window[0]), FAILED,
                               note=f"controller {running} logs no column {column!r}"))
             continue
         x = np.asarray(run.data[column], dtype=float)[m]
         finite = np.isfinite(x)
         outside = finite & ((x < lo) | (x > hi))
         value = [float(np.min(x[finite])), float(np.max(x[finite]))] if finite.any() else None
-        out.append(_entry(name, window, [lo, hi], value, "", _first(outside, tw)))
+        out.append(entry(name, window, [lo, hi], value, "", _first(outside, tw)))
     return out
 
 
@@ -342,8 +347,28 @@ _CHECKS = {
 }
 
 
-def _check_name(check: Criterion, i: int) -> str:
+def check_name(check: Criterion, i: int) -> str:
+    """The name of ``criteria.checks[i]`` in the verdict (its ``name``, else ``checks[i]``)."""
     return check.name or f"checks[{i}]"
+
+
+def tilt_rad(roll: Any, pitch: Any) -> Any:
+    """Tilt of the body z axis from the vertical, rad, for roll and pitch angles (arrays or floats)."""
+    return np.arccos(np.clip(np.cos(roll) * np.cos(pitch), -1.0, 1.0))
+
+
+def empty_window_entry(name: str, window: tuple[float, float], duration_s: float, has_rows: bool,
+                       completed: bool) -> dict[str, Any] | None:
+    """The entry of a check whose window holds no logged sample (None: it holds some and is judged)."""
+    if not window[0] < window[1]:
+        return entry(name, window, None, None, "", None, NOT_APPLICABLE,
+                     note=f"the run ({duration_s:g} s) ends before the window starts")
+    if has_rows:
+        return None
+    if completed:  # a window shorter than a control period: nothing could be judged
+        return entry(name, window, None, None, "", float(window[0]), FAILED,
+                     note="no sample in the window (shorter than a control period)")
+    return entry(name, window, None, None, "", None, NOT_APPLICABLE, note="the run ended before the window")
 
 
 def judge(spec: ScenarioSpec, data: Mapping[str, np.ndarray], completed: bool) -> dict[str, Any]:
@@ -352,18 +377,18 @@ def judge(spec: ScenarioSpec, data: Mapping[str, np.ndarray], completed: bool) -
     entries = _default_entries(run, completed) + _whole_run_entries(run)
     for i, check in enumerate(spec.criteria.checks):
         window = window_bounds(spec, check.window)
-        name = _check_name(check, i)
-        if not window[0] < window[1]:
-            entries.append(_entry(name, window, None, None, "", None, NOT_APPLICABLE,
-                                  note=f"the run ({spec.duration_s:g} s) ends before the window starts"))
-        elif run.mask(*window).any():
+        name = check_name(check, i)
+        has_rows = window[0] < window[1] and bool(run.mask(*window).any())
+        empty = empty_window_entry(name, window, spec.duration_s, has_rows, completed)
+        if empty is None:
             entries += _CHECKS[type(check)](run, check, window, f"{name}.")
-        elif completed:  # a window shorter than a control period: nothing could be judged
-            entries.append(_entry(name, window, None, None, "", float(window[0]), FAILED,
-                                  note="no sample in the window (shorter than a control period)"))
         else:
-            entries.append(_entry(name, window, None, None, "", None, NOT_APPLICABLE,
-                                  note="the run ended before the window"))
+            entries.append(empty)
+    return conclude(entries)
+
+
+def conclude(entries: list[dict[str, Any]]) -> dict[str, Any]:
+    """The verdict of a run from its criterion entries: failed if any failed; the reason is the first to break."""
     failed = [e for e in entries if e["outcome"] == FAILED]
     if failed:
         first = min(failed, key=lambda e: math.inf if e["first_broken_s"] is None else e["first_broken_s"])

@@ -35,7 +35,8 @@ from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, ExitStatus, reference_sig
 from ..spec import ScenarioSpec
 from .controllers import make_batch_controller
 from .link import STATE_CODES, BatchLink
-from .metrics import VERDICT_RULES, MetricAccumulator, verdict
+from .metrics import MetricAccumulator
+from .verdict import VERDICT_RULES, BatchVerdict
 from .mixer import BatchMixer
 from .plant import BatchPlant
 from .sensor import BatchSensor
@@ -46,6 +47,7 @@ __all__ = ["run_batch", "BatchResult", "STATUS_NAMES", "check_batch", "SERIES_CO
 STATUS_NAMES = tuple(s.name.lower() for s in (ExitStatus.COMPLETED, ExitStatus.DIVERGED, ExitStatus.CONTROLLER_FAULT))
 _COMPLETED, _DIVERGED, _FAULT = 0, 1, 2
 SERIES_COLUMNS = VEHICLE_COLUMNS + CONTROL_COLUMNS
+_REFLY = 1024  # vehicles per batch when flying again those whose verdict needs their stop known
 
 
 @dataclass
@@ -63,6 +65,7 @@ class BatchResult:
     vehicle_steps: int = 0  # steps run times vehicles (the steps of the longest run)
     loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
     verdict_rules: str = VERDICT_RULES  # what ``passed`` applied
+    verdicts: list[dict[str, Any]] = field(default_factory=list)  # per vehicle: BatchVerdict.outcome
 
     @property
     def diverged(self) -> np.ndarray:
@@ -91,6 +94,7 @@ class BatchResult:
             "axes": axes,
             "diverged": bool(self.diverged[i]),
             "passed": bool(self.passed[i]),
+            **({k: v for k, v in self.verdicts[i].items() if k != "passed"} if self.verdicts else {}),
             "saturated_fraction": {axis: float(self.metrics["saturated_fraction"][a, i]) for a, axis in enumerate(AXES)},
             "steps": int(self.steps[i]),
         }
@@ -125,6 +129,7 @@ def run_batch(
     policy: CommandPolicy = CommandPolicy(),
     series: bool = False,
     progress: Callable[[float], None] | None = None,
+    _stop_rows: np.ndarray | None = None,
 ) -> BatchResult:
     """Run every scenario of ``specs`` as one batch; see the module docstring.
 
@@ -158,6 +163,9 @@ def run_batch(
             ref_table, ref_wire = ref_wire, None
     limit = np.array([s.divergence_limit_rad for s in specs])
     acc = MetricAccumulator(n, period)
+    tel_keys = set(ctrl.telemetry()) if hasattr(ctrl, "telemetry") else set()
+    judge = BatchVerdict(specs, period, n_steps, telemetry=tel_keys if link is None else None, stop_rows=_stop_rows)
+    tel_used = sorted(judge.telemetry_columns)
     alive = np.ones(n, dtype=bool)
     status = np.zeros(n, dtype=np.int64)
     held_torque = np.zeros((3, n))
@@ -215,6 +223,11 @@ def run_batch(
                 if ref_wire is not None:
                     ref_k = np.where(wire, ref_wire[0, :, k:k + 1], ref_k)
             acc.add(k, alive, x, ref_k, logged_torque, logged_sat)
+            if tel_used:
+                tel_now = ctrl.telemetry()
+                judge.add(k, alive, x, ref_k, logged_torque, logged_sat, {c: tel_now[c] for c in tel_used})
+            else:
+                judge.add(k, alive, x, ref_k, logged_torque, logged_sat)
             if cols is not None:
                 _record(cols, k, t, x, rpm_now, ref_k, logged_torque, logged_sat, alive)
             plant.advance(period, cmd)
@@ -235,14 +248,22 @@ def run_batch(
     if progress is not None:
         progress(1.0)
     metrics = acc.metrics()
-    passed = verdict([s.criteria for s in specs], status != _COMPLETED, metrics)
+    judge.close(acc.rows, status == _COMPLETED)
+    verdicts = [judge.outcome(i) for i in range(n)]
+    again = np.flatnonzero(judge.unresolved) if _stop_rows is None else np.zeros(0, dtype=np.int64)
+    for a in range(0, len(again), _REFLY):  # flown again with their stop known (sitl.batch.verdict)
+        part = again[a:a + _REFLY]
+        redo = run_batch([specs[i] for i in part], policy=policy, _stop_rows=acc.rows[part])
+        for j, i in enumerate(part.tolist()):
+            verdicts[i] = redo.verdicts[j]
+    passed = np.array([v["passed"] for v in verdicts], dtype=bool)
     link_stats: dict[str, np.ndarray] = {}
     if link is not None:
         for name, code in STATE_CODES.items():
             link_stats[f"{name}_s"] = link.state_steps[code] * period
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
-                       time.perf_counter() - wall0, int(k_done) * n, loop_s)
+                       time.perf_counter() - wall0, int(k_done) * n, loop_s, verdicts=verdicts)
 
 
 def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:

@@ -7,13 +7,12 @@ logged row ``k`` for the vehicles in ``rows`` (``(N,)`` bool; each has logged ro
 the scalar says None), ``chattering.rms_hf`` (the command minus its centred, edge-padded moving average
 over :data:`sitl.metrics.CHATTER_WINDOW_S`, kept in a ring of one window) and ``chattering.tv_per_s``,
 plus ``saturated_fraction``. They equal the scalar's up to rounding in the order of the sums (the moving average is a running sum: about 1e-12
-relative). :func:`verdict` applies the scenario's criteria as :func:`sitl.metrics.check_criteria` does.
+relative). The verdict is :mod:`sitl.batch.verdict`.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Sequence
 
 import numpy as np
 
@@ -21,7 +20,7 @@ from controller.types import AXES
 
 from ..metrics import CHATTER_WINDOW_S
 
-__all__ = ["MetricAccumulator", "verdict", "wrap_error", "METRIC_NAMES", "VERDICT_RULES"]
+__all__ = ["MetricAccumulator", "wrap_error", "METRIC_NAMES"]
 
 METRIC_NAMES = ("rms_u", "rms_error", "max_abs_error", "rms_hf", "tv_per_s", "saturated_fraction")
 
@@ -134,29 +133,3 @@ class MetricAccumulator:
             sat = np.where(n_rows > 0, self.sum_sat / n_rows, 0.0)
         return {"rms_u": rms_u, "rms_error": rms_e, "max_abs_error": max_e, "rms_hf": rms_hf, "tv_per_s": tv,
                 "saturated_fraction": sat}
-
-
-#: What the batched engine's verdict applies (said in every study summary): the scenario's divergence rule and
-#: whole-run bounds. Not yet: the default verdict and the windowed ``checks`` of :mod:`sitl.verdict`.
-VERDICT_RULES = ("must_not_diverge and the whole-run bounds criteria.max_rms_error_rad / max_abs_error_rad; "
-                 "not applied by the batched engine yet: the default verdict and criteria.checks of sitl.verdict")
-
-
-def verdict(criteria: Sequence[Any], diverged: np.ndarray, metrics: dict[str, np.ndarray]) -> np.ndarray:
-    """Pass (True) or fail per vehicle by its scenario's :class:`~sitl.spec.CriteriaSpec` (None: no criteria):
-    :data:`VERDICT_RULES` (every result and study summary says which rules it applied)."""
-    n = len(criteria)
-    passed = np.ones(n, dtype=bool)
-    for i, c in enumerate(criteria):
-        if c is None:
-            continue
-        ok = True
-        if c.must_not_diverge and diverged[i]:
-            ok = False
-        for key, metric in (("max_rms_error_rad", "rms_error"), ("max_abs_error_rad", "max_abs_error")):
-            for axis, bound in getattr(c, key).items():
-                value = metrics[metric][AXES.index(axis), i]
-                if not (value <= bound):  # NaN (no finite sample) fails, as None does
-                    ok = False
-        passed[i] = ok
-    return passed
