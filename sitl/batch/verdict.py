@@ -83,7 +83,15 @@ class _Signals:
 
 
 def _inf(x: np.ndarray) -> np.ndarray:
-    return np.where(np.isfinite(x), x, np.inf)
+    """``x`` with every non-finite sample infinite (as :mod:`sitl.verdict` counts it)."""
+    return x if np.isfinite(x).all() else np.where(np.isfinite(x), x, np.inf)
+
+
+def _mark(first: np.ndarray, hit: np.ndarray, k: int | np.ndarray) -> np.ndarray:
+    """``first`` with row ``k`` where ``hit`` and nothing was marked yet."""
+    if not hit.any():
+        return first
+    return np.where(hit & (first < 0), k, first)
 
 
 class _Rule:
@@ -102,13 +110,26 @@ class _Rule:
         self.count = np.zeros(len(idx), dtype=np.int64)
         whole = len(idx) > 0 and np.array_equal(idx, np.arange(len(idx))) and int(idx[-1]) == n_vehicles - 1
         self.sel: Any = slice(None) if whole else idx  # a view, not a copy, when the group is every vehicle
+        self.k_lo = int(self.r0.min()) if len(idx) else 0
+        self.k_hi = int(self.r1.max()) if len(idx) else -1
+        self.every = False  # the last mask held every vehicle of the rule
+        self.same_start = bool(len(idx) and np.all(self.r0 == self.r0[0]))  # one local row for all: scalar slots
 
     def take(self, a: np.ndarray) -> np.ndarray:
         return a[..., self.sel]
 
-    def mask(self, k: int, rows: np.ndarray) -> np.ndarray:
+    def mask(self, k: int, rows: np.ndarray) -> np.ndarray | None:
+        """The vehicles for which row ``k`` is in the window (counted), or None when none is."""
+        if k < self.k_lo or k > self.k_hi:
+            return None
         m = rows[self.sel] & (self.r0 <= k) & (k <= self.r1)
-        self.count += m
+        self.every = bool(m.all())
+        if self.every:
+            self.count += 1
+        elif not m.any():
+            return None
+        else:
+            self.count += m
         return m
 
     def time(self, rows: np.ndarray) -> list[float | None]:
@@ -126,11 +147,15 @@ class _Max(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         x = _inf(self.take(self.pick(s)))
-        self.value = np.where(m, np.maximum(self.value, x), self.value)
-        self.first = np.where(m & (x > self.bound) & (self.first < 0), k, self.first)
+        if self.every:
+            np.maximum(self.value, x, out=self.value)
+            self.first = _mark(self.first, x > self.bound, k)
+        else:
+            self.value = np.where(m, np.maximum(self.value, x), self.value)
+            self.first = _mark(self.first, m & (x > self.bound), k)
 
     def entries(self, j: int, completed: bool) -> list[dict[str, Any]]:
         b = None if self.first[j] < 0 else float(self.first[j] * self.period)
@@ -150,12 +175,16 @@ class _Mean(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if m.any():
-            self.feed(k, m, _inf(self.take(self.pick(s))))
+        if m is not None:
+            self.feed(k, m, _inf(self.take(self.pick(s))), self.every)
 
-    def feed(self, k: int | np.ndarray, m: np.ndarray, x: np.ndarray) -> None:
-        self.sum = np.where(m, self.sum + x, self.sum)
-        self.first = np.where(m & (self.sum > self.allow) & (self.first < 0), k, self.first)
+    def feed(self, k: int | np.ndarray, m: np.ndarray, x: np.ndarray, every: bool = False) -> None:
+        if every:
+            self.sum += x
+            self.first = _mark(self.first, self.sum > self.allow, k)
+        else:
+            self.sum = np.where(m, self.sum + x, self.sum)
+            self.first = _mark(self.first, m & (self.sum > self.allow), k)
 
     def unresolved(self) -> np.ndarray:
         """Vehicles whose window was cut by a stop and whose sum exceeds the cut window's allowance."""
@@ -191,26 +220,42 @@ class _HighFrequency(_Mean):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         u = self.take(s.u[self.axis])
+        w = self.w
+        if self.every and self.same_start:  # every vehicle at the same local row: scalar slots
+            j = int(self.count[0]) - 1
+            if j == 0:
+                self.ring[:] = u[None]
+                self.win = np.sum(self.ring * (1.0 / w), axis=0)
+            else:
+                slot = j % w
+                self.win = self.win + (u - self.ring[slot]) * (1.0 / w)
+                self.ring[slot] = u
+                self.tv += np.abs(u - self.u_prev)
+            self.u_prev = u
+            if j >= self.h:
+                d = self.ring[(j - self.h) % w] - self.win
+                self.feed(k - self.h, None, d * d, True)
+            return
         j = self.count - 1  # the local row of this sample
         first = m & (j == 0)
         if first.any():  # edge pad before the window's first sample
             self.ring[:, first] = u[first][None]
-            self.win = np.where(first, np.sum(self.ring * (1.0 / self.w), axis=0), self.win)
-        slot = np.where(m, j % self.w, 0)
+            self.win = np.where(first, np.sum(self.ring * (1.0 / w), axis=0), self.win)
+        slot = np.where(m, j % w, 0)
         old = self.ring[slot, self.cols]
         new = np.where(m, u, old)
-        self.win = np.where(m & (j > 0), self.win + (new - old) * (1.0 / self.w), self.win)
+        self.win = np.where(m & (j > 0), self.win + (new - old) * (1.0 / w), self.win)
         self.ring[slot, self.cols] = new
         self.tv = np.where(m & (j > 0), self.tv + np.abs(u - self.u_prev), self.tv)
         self.u_prev = np.where(m, u, self.u_prev)
         ready = m & (j >= self.h)
         if ready.any():
-            c = np.where(ready, (j - self.h) % self.w, 0)
+            c = np.where(ready, (j - self.h) % w, 0)
             d = self.ring[c, self.cols] - self.win
-            self.feed(k - self.h, ready, d * d)
+            self.feed(k - self.h, ready, d * d, bool(ready.all()))
 
     def close(self) -> None:
         """The last ``h`` centres of every vehicle, padded with its last command (edge)."""
@@ -253,7 +298,7 @@ class _TotalVariation(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         u = self.take(s.u[self.axis])
         start = m & (self.count == 1)
@@ -291,21 +336,31 @@ class _SlidingRms(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         e = self.take(s.err[self.axis])
-        e2 = np.where(np.isfinite(e), e * e, np.inf)
-        self.cum = np.where(m, self.cum + e2, self.cum)
+        e2 = _inf(e * e)
         c = self.count  # samples so far: c_{count} is this one
-        self.ring[np.where(m, c % (self.n + 1), 0), self.cols] = np.where(
-            m, self.cum, self.ring[np.where(m, c % (self.n + 1), 0), self.cols])
+        if self.every and self.same_start:
+            self.cum += e2
+            cc = int(c[0])
+            self.ring[cc % (self.n + 1)] = self.cum
+            self.k_last[:] = k
+            if cc >= self.n:
+                rms = np.sqrt(np.maximum(self.cum - self.ring[(cc - self.n) % (self.n + 1)], 0.0) / self.n)
+                np.maximum(self.value, rms, out=self.value)
+                self.first = _mark(self.first, rms > self.bound, k)
+            return
+        self.cum = np.where(m, self.cum + e2, self.cum)
+        slot = np.where(m, c % (self.n + 1), 0)
+        self.ring[slot, self.cols] = np.where(m, self.cum, self.ring[slot, self.cols])
         self.k_last = np.where(m, k, self.k_last)
         full = m & (c >= self.n)
         if full.any():
             old = self.ring[np.where(full, (c - self.n) % (self.n + 1), 0), self.cols]
             rms = np.sqrt(np.maximum(self.cum - old, 0.0) / self.n)
             self.value = np.where(full, np.maximum(self.value, rms), self.value)
-            self.first = np.where(full & (rms > self.bound) & (self.first < 0), k, self.first)
+            self.first = _mark(self.first, full & (rms > self.bound), k)
 
     def entries(self, j: int, completed: bool) -> list[dict[str, Any]]:
         cnt = int(self.count[j])
@@ -330,7 +385,7 @@ class _Settling(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         e = self.take(s.err[self.axis])
         out = m & ~(np.abs(e) <= self.band)
@@ -364,7 +419,7 @@ class _Range(_Rule):
 
     def add(self, k: int, rows: np.ndarray, s: _Signals) -> None:
         m = self.mask(k, rows)
-        if not m.any():
+        if m is None:
             return
         x = self.take(s.tel[self.column])
         fin = m & np.isfinite(x)
