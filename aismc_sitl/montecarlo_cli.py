@@ -3,7 +3,7 @@
 Files in ``--out`` (:func:`write_study`):
 
 * ``samples.csv``: one row per (controller, sample): drawn values, scenario seed, outcome, verdict,
-  per-axis metrics, link counters, and ``replay``: the ``aismc-sitl run`` command for the scalar engine.
+  the criterion that broke first (``verdict_criterion``, ``first_broken_s``), per-axis metrics, link counters, and ``replay``: the ``aismc-sitl run`` command for the scalar engine.
 * ``summary.json``: the study, its wall time, and per controller the failure probability with its 95 %
   Wilson interval, the percentiles of every metric and the exemplars (with their replay commands).
 * ``exemplars/<controller>/{best,median,worst}.csv``: the full time series of the exemplars.
@@ -29,7 +29,7 @@ import numpy as np
 import yaml
 
 from sitl.batch import UnsupportedLink
-from sitl.batch.metrics import VERDICT_RULES
+from sitl.batch.verdict import VERDICT_RULES
 from sitl.core import STALE_POLICIES, CommandPolicy
 from sitl.errors import ScenarioError
 from sitl.montecarlo import (

@@ -2,7 +2,9 @@
 
 Contract: :func:`montecarlo` runs a :class:`StudySpec` (scenario file, controllers, ``n`` samples,
 ``seed``, a :class:`Distribution` per varied field, fixed overrides) and returns a :class:`StudyResult`:
-one row per (controller, sample) with the drawn values, per-axis metrics, the verdict and the exact
+one row per (controller, sample) with the drawn values, per-axis metrics, the verdict (the single run's:
+:mod:`sitl.batch.verdict` applies every rule of :func:`sitl.verdict.judge`, and each row names the
+criterion that broke first and when) and the exact
 ``aismc-sitl run`` command that replays the sample with the scalar engine; per controller the
 percentiles of every metric and the failure probability with its 95 % Wilson interval.
 
@@ -292,6 +294,10 @@ def run_chunk(study: StudySpec, start: int, stop: int) -> dict[str, dict[str, np
 def _columns(result: Any, index: np.ndarray) -> dict[str, np.ndarray]:
     cols: dict[str, np.ndarray] = {"sample": index, "status": result.status, "passed": result.passed,
                                    "steps": result.steps}
+    # the criterion that broke first (sitl.verdict.judge's reason) and when; "" and NaN for a passed flight
+    cols["verdict_criterion"] = np.array([v["verdict_criterion"] or "" for v in result.verdicts], dtype=object)
+    cols["first_broken_s"] = np.array([math.nan if v["first_broken_s"] is None else v["first_broken_s"]
+                                       for v in result.verdicts], dtype=float)
     for name in METRIC_NAMES:
         for a, axis in enumerate(AXES):
             cols[f"{name}_{axis}"] = result.metrics[name][a]
@@ -342,7 +348,7 @@ class StudyResult:
                 row["passed"] = bool(cols["passed"][r])
                 for key, col in cols.items():
                     if key not in ("sample", "status", "passed"):
-                        row[key] = col[r].item()
+                        row[key] = col[r] if col.dtype == object else col[r].item()
                 row["replay"] = self.replay_command(controller, i)
                 yield row
 
@@ -383,7 +389,7 @@ def _summarise(study: StudySpec, rows: Mapping[str, Mapping[str, np.ndarray]]) -
         lo, hi = wilson_interval(failures, n)
         pct = {}
         for key, col in cols.items():
-            if key in ("sample", "status", "passed") or col.dtype == bool:
+            if key in ("sample", "status", "passed") or col.dtype in (bool, object):
                 continue
             vals = np.asarray(col, dtype=float)
             vals = vals[np.isfinite(vals)]
@@ -394,10 +400,18 @@ def _summarise(study: StudySpec, rows: Mapping[str, Mapping[str, np.ndarray]]) -
             "failure_probability": failures / n if n else None,
             "failure_ci95": [lo, hi],
             "diverged": int(np.sum(cols["status"] != 0)),
+            "failed_first_by": _failed_by(cols),
             "percentiles": pct,
             "exemplars": _exemplars(cols),
         }
     return out
+
+
+def _failed_by(cols: Mapping[str, np.ndarray]) -> dict[str, int]:
+    """How many failed flights each criterion broke first (the verdict's reason), most first."""
+    names, counts = np.unique(cols["verdict_criterion"][~cols["passed"].astype(bool)].astype(str), return_counts=True)
+    order = np.argsort(-counts, kind="stable")
+    return {str(names[i]): int(counts[i]) for i in order}
 
 
 def _exemplars(cols: Mapping[str, np.ndarray]) -> dict[str, int]:

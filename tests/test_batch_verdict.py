@@ -81,6 +81,7 @@ FAMILIES = {
               ("paper/scenario3-actuator-fault", {})],
     "faults-5s": [(f"faults/rotor{r}-{p}pct-5s", {"duration_s": 12.0}) for r in (2, 4) for p in (30, 60)],
     "faults-20s": [(f"faults/rotor{r}-{p}pct-20s", {"duration_s": 26.0}) for r in (2, 4) for p in (30, 60)],
+    "forms": [("faults/forms-ramp-clear-drag", {})],
     "uncertainty": [("uncertainty/effectiveness-high", {"duration_s": 12.0}),
                     ("uncertainty/effectiveness-loss-40pct", {"duration_s": 12.0})],
     "noise": [("noise/paper-reference-noise", {"duration_s": 12.0})],

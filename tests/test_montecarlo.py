@@ -83,7 +83,7 @@ def test_rows_do_not_depend_on_the_chunking_or_the_workers() -> None:
         other = montecarlo(study, **kwargs)
         for controller in study.controllers:
             for key, col in one.rows[controller].items():
-                assert np.array_equal(col, other.rows[controller][key], equal_nan=True), (kwargs, key)
+                assert np.array_equal(col, other.rows[controller][key], equal_nan=col.dtype.kind == "f"), (kwargs, key)
 
 
 def test_a_dask_local_cluster_gives_the_same_rows() -> None:
@@ -94,15 +94,18 @@ def test_a_dask_local_cluster_gives_the_same_rows() -> None:
         remote = montecarlo(study, chunk_size=2, scheduler=cluster.scheduler_address)
     for controller in study.controllers:
         for key, col in local.rows[controller].items():
-            assert np.array_equal(col, remote.rows[controller][key], equal_nan=True), key
+            assert np.array_equal(col, remote.rows[controller][key], equal_nan=col.dtype.kind == "f"), key
 
 
 def test_the_summary_has_percentiles_failure_intervals_and_exemplars() -> None:
-    study = StudySpec(scenario=S2, controllers=("aismc:robust", "aismc:printed"), n=8, seed=1, fixed={"duration_s": 3.0},
+    # 6 s: a 3 s run fails holds-at-end (its last 3 s hold the start's transient), as a single run does
+    study = StudySpec(scenario=S2, controllers=("aismc:robust", "aismc:printed"), n=8, seed=1, fixed={"duration_s": 6.0},
                       vary={"uncertainty.inertia_scale": parse_distribution("uniform:0.8:1.2")})
     result = montecarlo(study, chunk_size=8)
     printed, robust = result.summary["aismc:printed"], result.summary["aismc:robust"]
     assert printed["failures"] == 8 and printed["failure_ci95"][0] > 0.6  # the printed law diverges
+    assert sum(printed["failed_first_by"].values()) == 8  # each failure names the criterion that broke first
+    assert all(result.rows["aismc:printed"]["verdict_criterion"]) and robust["failed_first_by"] == {}
     assert robust["failures"] == 0 and robust["failure_ci95"] == [0.0, pytest.approx(wilson_interval(0, 8)[1])]
     p = robust["percentiles"]["rms_error_roll"]
     assert p["p1"] <= p["p50"] <= p["p99"]
@@ -174,4 +177,4 @@ def test_the_summary_names_the_verdict_rules(tmp_path: Path) -> None:
     assert main(["montecarlo", str(S2), "-n", "1", "--set", "duration_s=0.5", "--out", str(tmp_path), "--no-plots",
                  "--quiet"]) == 0
     rules = json.loads((tmp_path / "summary.json").read_text())["verdict_rules"]
-    assert "must_not_diverge" in rules and "not applied by the batched engine" in rules
+    assert "sitl.verdict.judge" in rules and "not applied" not in rules
