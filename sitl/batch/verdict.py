@@ -69,13 +69,14 @@ class UnsupportedCriterion(ValueError):
 class _Signals:
     """The per-step signals every rule reads, computed once per row."""
 
-    __slots__ = ("err", "tilt", "u", "sat", "tel")
+    __slots__ = ("err", "abs_err", "tilt", "u", "sat", "tel")
 
     def __init__(self, x: np.ndarray, ref_k: np.ndarray, torque: np.ndarray, sat: np.ndarray,
                  tel: Mapping[str, np.ndarray] | None):
         err = x[:3] - ref_k
         err[2] = wrap_error(err[2])
         self.err = err
+        self.abs_err = np.abs(err)
         self.tilt = tilt_rad(x[0], x[1])
         self.u = torque
         self.sat = sat
@@ -448,7 +449,7 @@ class _Check:
 
 
 def _err(a: int):
-    return lambda s: np.abs(s.err[a])
+    return lambda s: s.abs_err[a]
 
 
 def _err2(a: int):
