@@ -285,7 +285,7 @@ def _wait_ready(children: list[Child], timeout_s: float, stops: StopSignals) -> 
             child = by_fd[fd]
             if any(e.get("event") == "ready" for e in child.read_events(0.0)):
                 del pending[child.name]
-        for name, child in list(pending.items()):
+        for child in list(pending.values()):
             if child.poll() is not None:
                 return f"{child.describe_exit()}"
         if time.monotonic() > deadline:

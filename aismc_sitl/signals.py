@@ -71,7 +71,7 @@ class StopSignals:
         self._old_fd = -1
         self._pair: tuple[socket.socket, socket.socket] | None = None
 
-    def __enter__(self) -> "StopSignals":
+    def __enter__(self) -> StopSignals:
         if threading.current_thread() is not threading.main_thread():
             return self
         for signum, default in ((signal.SIGTERM, signal.SIG_DFL), (signal.SIGINT, signal.default_int_handler)):

@@ -4,7 +4,6 @@ from __future__ import annotations
 
 import json
 import os
-import signal
 import subprocess
 import sys
 import threading
@@ -15,6 +14,9 @@ import pytest
 
 from aismc_sitl import run_scenario
 from aismc_sitl.children import fork_is_safe, resolve_spawn
+
+# slow: starts processes or runs long simulations; `pytest -m "not slow"` is the quick development run
+pytestmark = pytest.mark.slow
 
 ROOT = Path(__file__).resolve().parents[1]
 QUICK = ROOT / "scenarios" / "examples" / "quick.yaml"
