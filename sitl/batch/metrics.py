@@ -16,7 +16,6 @@ import math
 
 import numpy as np
 
-from controller.types import AXES
 
 from ..metrics import CHATTER_WINDOW_S
 

@@ -422,6 +422,7 @@ class _Range(_Rule):
         m = self.mask(k, rows)
         if m is None:
             return
+        assert s.tel is not None  # the engine passes the estimate columns whenever a range rule exists
         x = self.take(s.tel[self.column])
         fin = m & np.isfinite(x)
         self.vmin = np.where(fin, np.minimum(self.vmin, x), self.vmin)
@@ -489,7 +490,7 @@ class BatchVerdict:
         self.rules.append(r)
         return r
 
-    def _build(self, idx: np.ndarray, telemetry: bool, stop_rows: np.ndarray | None) -> list[Any]:
+    def _build(self, idx: np.ndarray, telemetry: set[str] | None, stop_rows: np.ndarray | None) -> list[Any]:
         spec = self.specs[int(idx[0])]
         crit, d, end = spec.criteria, spec.criteria.default, spec.duration_s
         n = len(idx)
