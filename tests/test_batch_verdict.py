@@ -93,6 +93,7 @@ def _family(name, controller):
     return [resolve_spec(ROOT / f"{path}.yaml", controller, None, dict(ov) or None) for path, ov in FAMILIES[name]]
 
 
+@pytest.mark.slow  # about 40 s: 5 controllers on 16 scenarios, each flown by both engines
 @pytest.mark.parametrize("controller", CONTROLLERS)
 def test_every_shipped_scenario_gets_the_single_runs_verdict(controller: str) -> None:
     outcomes = []
