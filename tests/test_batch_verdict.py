@@ -80,7 +80,6 @@ FAMILIES = {
               ("paper/scenario3-actuator-fault", {})],
     "faults-5s": [(f"faults/rotor{r}-{p}pct-5s", {"duration_s": 12.0}) for r in (2, 4) for p in (30, 60)],
     "faults-20s": [(f"faults/rotor{r}-{p}pct-20s", {"duration_s": 26.0}) for r in (2, 4) for p in (30, 60)],
-    "forms": [("faults/forms-ramp-clear-drag", {})],
     "uncertainty": [("uncertainty/effectiveness-high", {"duration_s": 12.0}),
                     ("uncertainty/effectiveness-loss-40pct", {"duration_s": 12.0})],
     "noise": [("noise/paper-reference-noise", {"duration_s": 12.0})],
@@ -168,6 +167,13 @@ def test_linked_vehicles_get_the_scalars_verdict(counter_linked) -> None:  # noq
     batch = run_batch(specs)
     for i, spec in enumerate(specs):
         _same(batch.verdicts[i], counter_linked(spec).summary, names[i])
+
+
+def test_fault_forms_the_batched_plant_lacks_are_errors_naming_the_field() -> None:
+    """faults/forms-ramp-clear-drag (gradual onset, a fault that clears, drag loss apart): the scalar engine's."""
+    spec = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", "pid", None, None)
+    with pytest.raises(ValueError, match=r"faults\[0\]\.(ramp_s|end_s|thrust_loss).*scalar engine"):
+        run_batch([spec])
 
 
 def test_an_estimate_check_with_a_link_is_an_error_naming_the_criterion() -> None:

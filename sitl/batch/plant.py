@@ -173,7 +173,8 @@ class BatchPlant:
         for i, fs in enumerate(faults):
             for j, f in enumerate(fs):
                 if isinstance(f, LossOfEffectiveness):
-                    self.f_loss[j, i] = 1.0 - f.loss
+                    _check_fault_form(f, j)
+                    self.f_loss[j, i] = 1.0 - f.thrust_loss
                 elif isinstance(f, StuckRotor):
                     self.f_stuck[j, i] = True
                     self.f_speed[j, i] = float(f.speed_rpm)
@@ -333,3 +334,14 @@ class BatchPlant:
             q + h6 * (e1 + 2.0 * (e2 + e3) + e4),
             r + h6 * (f1 + 2.0 * (f2 + f3) + f4),
         ))
+
+
+def _check_fault_form(f: LossOfEffectiveness, j: int) -> None:
+    """ValueError naming the field of a fault form the batched plant does not model (never ignored)."""
+    where = "the batched plant models a loss of thrust and drag alike from t_s to the end; use the scalar engine (aismc-sitl run)"
+    if f.thrust_loss != f.drag_loss:
+        raise ValueError(f"faults[{j}].thrust_loss / drag_loss: a thrust loss apart from the drag loss is not supported: {where}")
+    if f.ramp_s:
+        raise ValueError(f"faults[{j}].ramp_s: a gradual onset is not supported: {where}")
+    if f.end_s is not None:
+        raise ValueError(f"faults[{j}].end_s: a fault that clears is not supported: {where}")
