@@ -1,166 +1,44 @@
 """The flight-model process: the plant and sensor of a scenario behind a MAVLink endpoint, like PX4 SITL.
 
-Contract: ``serve(spec, options)`` publishes the measured attitude every step and applies the rotor
-commands a peer (the companion, or any pymavlink client) sends back, until the scenario's duration has
-been simulated. ``aismc-sitl sim`` is its command line (:func:`add_parser`, :func:`main`).
+Contract: ``serve(spec, options)`` publishes the measured attitude every step (HEARTBEAT, ATTITUDE,
+ATTITUDE_QUATERNION, SYSTEM_TIME, SYS_STATUS; MAVLink 2, common dialect, conversions in
+:mod:`mavlink_bridge.wire`) and applies the SET_ACTUATOR_CONTROL_TARGET rotor commands of its commander
+until the scenario's duration has been simulated, answering the microservices clients ask for
+(:mod:`mavlink_bridge.services`). The step semantics are :mod:`sitl.core`'s, the same as the
+in-process loop's (:func:`sitl.runner.run_linked`); clocks ``lockstep``, ``realtime`` and ``freerun``
+pace it. ``aismc-sitl sim`` is its command line (:mod:`aismc_sitl.flight_model_cli`).
 
-Out (to the peer, MAVLink 2, common dialect; every unit conversion is :mod:`mavlink_bridge.wire`'s):
-
-* HEARTBEAT at 1 Hz of sim time and at least 1 Hz of wall time: MAV_TYPE_QUADROTOR,
-  MAV_AUTOPILOT_GENERIC; ``system_status`` STANDBY before step 0 (base_mode CUSTOM_MODE_ENABLED),
-  ACTIVE while running (base_mode also SAFETY_ARMED), POWEROFF in the final heartbeats (sent three
-  times back to back when the run ends, so one lost datagram does not leave the peer waiting).
-* ATTITUDE and ATTITUDE_QUATERNION every step, ``time_boot_ms`` = sim time of the sample, both in one
-  write (over UDP one datagram with two frames: the peer is woken once per sample; pymavlink's
-  ``recv_msg`` returns them one after the other).
-* SYSTEM_TIME at 1 Hz of sim time: ``time_unix_usec`` = run epoch + sim time (lockstep, freerun) or the
-  wall clock (realtime). STATUSTEXT (severity INFO) at start and at the end.
-
-In: SET_ACTUATOR_CONTROL_TARGET, accepted only if ``target_system`` is ours, ``target_component`` is
-ours or 0, ``group_mlx`` is the rotor group and ``controls[0..3]`` are finite and in [0, 1]. Anything
-else is refused, counted by reason (``wrong_target``, ``wrong_group``, ``non_finite``,
-``out_of_range``) and never applied. ``time_usec`` names the sample the command answers:
-``time_boot_ms * 1000`` of that ATTITUDE (so rates above 1000 Hz, whose samples would share a
-millisecond, are refused at start). Every other valid message is counted by type; garbage is counted by
-the :class:`~mavlink_bridge.endpoint.Endpoint`.
-
-Each step ``k`` (``t_k = k / attitude_rate_hz``), in this order, exactly as
-:func:`sitl.runner.run_inprocess` does it: measure the plant (``sensor.measure(plant.state)``, same
-seeds), publish, obtain the command (per clock mode, below), choose the rotor speeds (stale policy,
-below), log the row, ``plant.advance(period, rpm)``, check divergence (same rule as the in-process loop).
-
-Clock modes:
-
-* ``lockstep``: after publishing sample ``k`` the server waits (handling every message meanwhile) for
-  an accepted command whose ``time_usec`` answers sample ``k``, up to ``lockstep_timeout_s`` of wall
-  time, then applies the newest accepted command. **Missing-command rule:** on a timeout the step
-  proceeds under the stale-command policy and the server stops waiting: it free-runs (one
-  non-blocking poll per step, after yielding the CPU once, so that a peer pinned to the same core can
-  answer instead of waiting for the end of our time slice) until an accepted command answering a
-  sample sent at or after the one that timed out arrives, and then resumes waiting, starting with the
-  current sample. (A free-running
-  server is always several samples ahead of any answer, so "answering the current sample" would never
-  match; a command for any sample since the timeout proves the peer is alive again.) Both transitions
-  are events (``lockstep_timeout``, ``lockstep_resumed``). A dead peer therefore costs one timeout and
-  the rest of the run completes at freerun speed; it can never hang the run. A peer HEARTBEAT is
-  required before step 0.
-* ``realtime``: step ``k`` is released at wall ``t0 + t_k / speedup`` (the server sleeps in
-  ``Endpoint.wait``, handling messages meanwhile) and applies the newest command that has arrived. A
-  late step runs at once (no drift, no skipping); releases later than one period are counted as
-  ``overruns``.
-* ``freerun``: no waiting and no pacing; one poll per step.
-
-The link (``spec.link``, :class:`mavlink_bridge.link.LinkSpec`; ``down`` = vehicle -> peer seeded
-``derived_seeds(seed)[3]``, ``up`` = peer -> vehicle seeded ``[2]``). In lockstep and freerun it is
-emulated here, in **simulated** time, between the plant and the socket:
-
-* every message of the run is framed when sent (it takes its sequence number then, so the peer's
-  sequence-gap loss detection sees what the link lost) and offered to ``down`` at the step's sim time
-  ``t_k``; at each step everything ``down`` has due by ``t_k`` is written in **one** datagram (so the
-  peer reads it as one poll batch and answers only its newest ATTITUDE). Not through the link: the
-  heartbeats of the handshake before step 0 and the final STATUSTEXT and POWEROFF heartbeats (not part of
-  the run), and the wall-time keep-alive HEARTBEAT sent only when a step takes over a wall second (it
-  would make the offered sequence, hence the link's random draws, depend on wall time). Messages still
-  in flight when the run ends are never written.
-* every SET_ACTUATOR_CONTROL_TARGET reaching the socket is offered to ``up`` at the current step's sim
-  time (the time the lockstep wait ended) and validated and applied at the first step at or after its
-  delivery time. Other messages from the peer are not impaired.
-* **Lockstep rule with a link:** after releasing a step's datagram the server waits only if it holds an
-  ATTITUDE newer than every ATTITUDE delivered before (exactly the companion's rule for answering), and
-  then for the answer to the newest of them (timeout and missing-command rule as above), i.e. for that
-  answer to reach the socket; the up link then decides when it is applied. The server and the peer
-  therefore agree on every sample answered, and a run is reproducible bit for bit from its seed
-  (``link.unsolicited_answers`` counts commands that arrived unasked: 0 unless a timeout happened).
-  With latencies ``L_down`` and ``L_up`` at step ``T`` every command is applied
-  ``T ceil(L_down / T) + T ceil(L_up / T)`` after its sample.
-* an ideal link (the default) costs nothing: no link object is made, and the loop sends, waits and
-  logs exactly as without emulation (``delivered`` is 1 and the observed link delays 0 by construction).
-
-In ``realtime`` the server does not emulate the link (an event ``link_not_emulated`` and a warning say
-so if it is not ideal): the wall-time relay (:mod:`aismc_sitl.relay`, ``aismc-sitl relay``) between
-the two processes does; :func:`aismc_sitl.launcher.run_mavlink` starts it.
-
-Stale policy. A command is fresh for ``stale_timeout_s`` of sim time after the step at which it was
-received. A command that answers a sample older than ``max_command_age_s`` when it arrives (a companion
-back from a freeze answering what it found queued, a link that held it) is refused as ``too_old``: it never
-becomes the command in effect, so a stale one is not made fresh again by it. Per-step ``stale_state`` codes (the ``stale_state`` column of ``vehicle.csv``):
-
-====  =========  ==============================================================================
-code  name       rotor speeds applied
-====  =========  ==============================================================================
-0     fresh      the newest accepted command
-1     hold       stale, policy ``hold``: the last command, unchanged
-2     hover      stale, policy ``hover``: ``hover + (last - hover) * exp(-s / hover_decay_s)``, ``s`` =
-                 sim time since the command went stale
-3     cut        stale, policy ``cut``: every rotor at ``rotor_min_rpm``
-4     waiting    no command has ever been accepted: every rotor at the vehicle's hover speed
-====  =========  ==============================================================================
-
-A fresh command recovers at once. Transitions are events: ``stale`` (fresh -> 1/2/3) and ``fresh``
-(any -> 0; ``detail.first`` is true for the first command of the run).
-
-Files in ``out_dir`` (``vehicle.csv`` and ``events.jsonl`` flushed every 20 ms of wall time, the summary
-and the tlog about once a second, so a killed run leaves readable files):
-
-* ``vehicle.csv``: :data:`SERVER_COLUMNS`, floats as shortest round-trip ``repr`` (byte-identical to
-  :func:`sitl.runner.write_timeseries` of the same data). ``cmd_time_s = time_usec / 1e6`` of the newest
-  accepted command (NaN before any): the wire time of the sample it answers, which is the companion's
-  sample time (join on it). ``cmd_age_s = (k - j) / rate`` for the command in effect at step ``k``
-  answering sample ``j``: a whole number of periods, exactly 0 for a lockstep answer at any rate
-  (``cmd_time_s`` differs from ``t_j = j / rate`` by the ms rounding of ``time_boot_ms`` when the period
-  is not a whole number of ms); for a ``time_usec`` naming none of our samples, ``t - cmd_time_s``.
-  ``delivered``: 1 if this step's ATTITUDE was (or, still in flight, will be) delivered to the peer by the
-  link, 0 if the link lost it (1 always without link emulation); the peer's reply plays no part.
-  ``meas_*`` are the values put in the ATTITUDE message (yaw wrapped; the receiver sees them rounded to
-  float32).
-* ``vehicle_summary.json``: status, steps, commands accepted/applied/refused by reason and the command
-  age (``commands.cmd_age_s``: n, mean, median, p95, max over the steps with a command), lockstep
-  timeouts, sim time in each stale state (``stale_time_s``), ``link`` (mode ``sim_time`` or ``none``;
-  per direction ``configured``, the DirectionSpec as data, next to ``observed`` for the message type
-  that carries the loop, ATTITUDE down and SET_ACTUATOR_CONTROL_TARGET up: counts, loss rate, longest
-  and mean loss run, delay median/p95/p99/max/mean, from
-  :func:`~mavlink_bridge.link.direction_summary`, in the final summary; ``all_types``: the direction's
-  counters for every type), endpoint counters, wall time, realtime factor, and
-  ``loop_wall_s`` / ``loop_steps_per_s`` / ``loop_cpu_s``: the step loop alone (``wall_time_s`` also
-  counts the final flush of the logs).
-* ``events.jsonl``: one ``{"t_s": .., "event": .., "detail": ..}`` object per line.
-* ``telemetry.tlog``: every message sent and received (``mavlogdump.py`` reads it); timestamps are run
-  epoch + sim time in lockstep and freerun, wall time in realtime. With an emulated link it records the
-  socket, i.e. the peer's end of the link: the frames the link delivered, when they were written, and
-  the commands as they arrived, before the up direction acted on them.
-
-SIGTERM or SIGINT: the current step is finished, everything is written, and the run ends with status
-``stopped`` (exit code 0 for SIGTERM, 130 for SIGINT).
-
-Exit codes of ``aismc-sitl sim``: 0 completed (or SIGTERM), 1 diverged, 2 bad input (scenario,
-arguments, URL, port in use), 3 no peer heartbeat within ``wait_peer_s``, 130 SIGINT.
+The full reference (message fields, step order, clock modes, the link in simulated time, the stale
+policy, files, exit codes) is ``docs/flight-model.md``.
 """
 
 from __future__ import annotations
 
-import argparse
-import json
 import math
 import os
 import signal
 import sys
 import time
-import warnings
 from array import array
-from collections.abc import Iterator, Mapping
+from collections.abc import Mapping
 from dataclasses import dataclass, field
 from pathlib import Path
-from typing import Any, Callable, Sequence
+from typing import Any, Callable
 
 import numpy as np
 
-from mavlink_bridge.endpoint import Endpoint, EndpointError, profile_from_env, warn_if_exposed
-from mavlink_bridge.events import emit
+from mavlink_bridge.commander import CommanderPolicy
+from mavlink_bridge.commands import FixedIntervals
+from mavlink_bridge.endpoint import Endpoint, profile_from_env
 from mavlink_bridge.link import LinkDirection, direction_summary
 from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
+from mavlink_bridge.services import ComponentServices
+from mavlink_bridge.vehicle_status import (
+    autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
+)
 import aismc_sitl.exits as exits
-from .signals import StopSignals, die_with_parent
-from mavlink_bridge.signing import add_key_argument, load_key
+from .flight_logs import AGE_COL, SERVER_COLUMNS, CsvColumns, Logs, TlogClock, quantiles, send_frames
+from .signals import StopSignals
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
     DEFAULT_ROTOR_GROUP,
@@ -173,9 +51,8 @@ from mavlink_bridge.wire import (
     usec_to_s,
 )
 
-from sitl.errors import ScenarioError
-from sitl.scenario import parse_override
-from sitl.runner import VEHICLE_COLUMNS, ExitStatus, build_plant, build_sensor, derived_seeds, load_spec, resolve_spec
+from sitl.live_settings import LiveSettings
+from sitl.runner import ExitStatus, build_plant, build_sensor, derived_seeds
 from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
@@ -196,22 +73,15 @@ __all__ = [
     "EXIT_NO_PEER",
     "EXIT_SIGINT",
     "serve",
-    "add_parser",
-    "main",
 ]
 
 REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "out_of_range", "too_old")
-SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
-    f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
-)
-_AGE_COL = SERVER_COLUMNS.index("cmd_age_s")
 # How the flight model treats the scenario's link (vehicle_summary.json ``link.mode``):
 # ``sim_time``: emulated in simulated time (lockstep, freerun; an ideal link is a zero-cost pass-through);
 # ``none``: not emulated (realtime: the wall-time relay between the processes does it, or nothing does).
 LINK_MODES = ("sim_time", "none")
 _UP_TYPE = "SET_ACTUATOR_CONTROL_TARGET"  # the one message type the up direction carries
 _DOWN_TYPE = "ATTITUDE"  # the message type whose fate is the ``delivered`` column
-_DATAGRAM_MAX_BYTES = 65000  # frames due at one step go out in one datagram below this size (UDP: 65507)
 # time_boot_ms has a 1 ms resolution: above 1 kHz two samples could carry the same time stamp, and a
 # command's time_usec could no longer say which one it answers.
 MAX_ATTITUDE_RATE_HZ = 1000.0
@@ -222,8 +92,6 @@ EXIT_OK, EXIT_DIVERGED, EXIT_BAD_INPUT, EXIT_NO_PEER, EXIT_SIGINT = exits.OK, ex
 # of module look-ups).
 _MAV_TYPE_QUADROTOR = 2
 _MAV_AUTOPILOT_GENERIC = 0
-_MAV_MODE_FLAG_SAFETY_ARMED = 128
-_MAV_MODE_FLAG_CUSTOM_MODE_ENABLED = 1
 _MAV_STATE_STANDBY = 3
 _MAV_STATE_ACTIVE = 4
 _MAV_STATE_POWEROFF = 7
@@ -272,48 +140,14 @@ class ServerOptions:
     wait_peer_s: float = 10.0
     out_dir: Path | None = None
     cpu: int | None = None
-    allow: tuple[tuple[int, int], ...] | None = None  # commanders (system, component); None: the first peer
+    # commanders (system, component); None: the first MAV_TYPE_ONBOARD_CONTROLLER heard (mavlink_bridge.commander)
+    allow: tuple[tuple[int, int], ...] | None = None
     signing_key: bytes | None = field(default=None, repr=False)  # MAVLink 2 signing; never logged
 
     @property
     def policy(self) -> CommandPolicy:
         """The command policy these options give (:class:`sitl.core.CommandPolicy`)."""
         return CommandPolicy(self.stale_policy, self.stale_timeout_s, self.max_command_age_s, self.hover_decay_s)
-
-    def commanders(self, peer: dict[str, int] | None) -> frozenset[tuple[int, int]]:
-        """Who may command the rotors: the allow-list, else the first peer whose HEARTBEAT was heard."""
-        if self.allow is not None:
-            return frozenset(self.allow)
-        return frozenset() if peer is None else frozenset({(peer["system"], peer["component"])})
-
-
-class _CsvColumns(Mapping):
-    """``ServerResult.data`` of a run with ``out_dir``: the columns of ``vehicle.csv``, read (once) when
-    first asked for. The flight model keeps no rows in memory once they are written; the values read
-    back are the logged ones bit for bit (the CSV holds each float's shortest round-trip ``repr``)."""
-
-    def __init__(self, path: Path, columns: tuple[str, ...]):
-        self.path = path
-        self.columns = columns
-        self._data: dict[str, np.ndarray] | None = None
-
-    def _load(self) -> dict[str, np.ndarray]:
-        if self._data is None:
-            with warnings.catch_warnings():  # a run that logged no step: a header only, no data
-                warnings.simplefilter("ignore", UserWarning)
-                arr = np.loadtxt(self.path, delimiter=",", skiprows=1, ndmin=2).reshape(-1, len(self.columns))
-            self._data = {c: arr[:, i] for i, c in enumerate(self.columns)}
-        return self._data
-
-    def __getitem__(self, key: str) -> np.ndarray:
-        return self._load()[key]
-
-    def __iter__(self) -> Iterator[str]:
-        return iter(self.columns)
-
-    def __len__(self) -> int:
-        return len(self.columns)
-
 
 @dataclass
 class ServerResult:
@@ -337,7 +171,7 @@ class ServerResult:
 
     @property
     def exit_code(self) -> int:
-        if self.status is ExitStatus.DIVERGED:
+        if self.status is ExitStatus.DIVERGED or self.status is ExitStatus.UNCOMMANDED:
             return EXIT_DIVERGED
         if self.status is ExitStatus.STOPPED and self.signal == signal.SIGINT:
             return EXIT_SIGINT
@@ -379,130 +213,10 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
     return clock, rate
 
 
-class _TlogClock:
-    """The tlog time stamp source: set per step (sim-timed modes) or the wall clock (realtime)."""
-
-    __slots__ = ("us", "wall")
-
-    def __init__(self) -> None:
-        self.us = 0
-        self.wall = True
-
-    def __call__(self) -> int:
-        return int(time.time() * 1e6) if self.wall else self.us
-
-
-class _Logs:
-    """The files in ``out_dir``: streamed CSV rows, events, summary. All no-ops without ``out_dir``."""
-
-    def __init__(self, out_dir: Path | None, n_cols: int):
-        self.out_dir = out_dir
-        self.n_cols = n_cols
-        self.events: list[dict[str, Any]] = []
-        self.rows_written = 0
-        self._csv: Any = None
-        self._events: Any = None
-        self.files: dict[str, Path] = {}
-        if out_dir is not None:
-            self.files = {
-                "vehicle_csv": out_dir / "vehicle.csv",
-                "summary": out_dir / "vehicle_summary.json",
-                "events": out_dir / "events.jsonl",
-                "tlog": out_dir / "telemetry.tlog",
-            }
-
-    def open(self) -> None:
-        """Create ``out_dir`` and open the streamed files (the Endpoint opens the tlog itself)."""
-        if self.out_dir is not None:
-            self.out_dir.mkdir(parents=True, exist_ok=True)
-            self._csv = open(self.files["vehicle_csv"], "w", encoding="ascii")
-            self._csv.write(",".join(SERVER_COLUMNS) + "\n")
-            self._events = open(self.files["events"], "w", encoding="utf-8")
-
-    @property
-    def tlog_path(self) -> Path | None:
-        return self.files.get("tlog")
-
-    def event(self, t_s: float, name: str, detail: Any = None) -> None:
-        entry = {"t_s": t_s, "event": name, "detail": detail}
-        self.events.append(entry)
-        if self._events is not None:
-            self._events.write(json.dumps(entry) + "\n")
-
-    def flush_rows(self, rows: array, ages: array) -> None:
-        """Append the rows logged since the last flush (same text as ``write_timeseries``) and drop them
-        from ``rows``: of a written row only its ``cmd_age_s`` stays in memory, appended to ``ages`` if
-        finite (the summary's quantiles need no more). Without ``out_dir`` nothing is written and ``rows``
-        keeps every row."""
-        if self._csv is None:
-            return
-        nc = self.n_cols
-        n = len(rows) // nc
-        if n:
-            values = rows[: n * nc].tolist()
-            lines = [",".join([repr(v) for v in values[i : i + nc]]) for i in range(0, len(values), nc)]
-            self._csv.write("\n".join(lines) + "\n")
-            finite = math.isfinite
-            ages.extend([a for a in rows[_AGE_COL : n * nc : nc] if finite(a)])
-            del rows[: n * nc]  # the same array object: the step loop holds its bound extend
-            self.rows_written += n
-        self._csv.flush()
-        self._events.flush()
-
-    def write_summary(self, summary: dict[str, Any]) -> None:
-        if self.out_dir is None:
-            return
-        path = self.files["summary"]
-        tmp = path.with_suffix(".json.tmp")
-        tmp.write_text(json.dumps(summary, indent=2) + "\n")
-        os.replace(tmp, path)  # a reader never sees half a summary
-
-    def close(self) -> None:
-        for fh in (self._csv, self._events):
-            if fh is not None:
-                fh.close()
-        self._csv = self._events = None
-
-
 # What the emulated link carries (it stores data opaquely; the wire size is passed to ``submit``):
 # down, a tuple ``(frame, sample, usec)``: the MAVLink frame, and for an ATTITUDE frame the step index of
 # its sample and its answer key (``time_boot_ms * 1000``), -1 and -1 for every other message; up, the
 # received SET_ACTUATOR_CONTROL_TARGET message itself (sized by its frame, ``get_msgbuf()``).
-
-
-def _send_frames(ep: Endpoint, bufs: list[bytes]) -> None:
-    """Write the MAVLink frames ``bufs`` in one datagram (more only above ``_DATAGRAM_MAX_BYTES``).
-
-    The frames keep the sequence numbers they were given when offered to the link
-    (:meth:`Endpoint.frame`), so the receiver's sequence-gap loss detection sees what the link lost.
-    """
-    if len(bufs) > 1 and sum(map(len, bufs)) > _DATAGRAM_MAX_BYTES:  # a backlog of many steps: rare
-        for chunk in _datagram_chunks(bufs):
-            ep.write_frames(chunk)
-        return
-    ep.write_frames(bufs)
-
-
-def _datagram_chunks(bufs: list[bytes]) -> list[list[bytes]]:
-    """``bufs`` split, in order, into runs of at most ``_DATAGRAM_MAX_BYTES`` (a larger frame alone)."""
-    chunks: list[list[bytes]] = [[]]
-    size = 0
-    for f in bufs:
-        if size + len(f) > _DATAGRAM_MAX_BYTES and chunks[-1]:
-            chunks.append([])
-            size = 0
-        chunks[-1].append(f)
-        size += len(f)
-    return chunks
-
-
-def _quantiles(values: np.ndarray) -> dict[str, Any]:
-    """n, median, p95, max (and mean) of ``values``; None each when empty."""
-    if not values.size:
-        return {"n": 0, "mean": None, "median": None, "p95": None, "max": None}
-    med, p95 = np.percentile(values, (50, 95))
-    return {"n": int(values.size), "mean": float(values.mean()), "median": float(med), "p95": float(p95),
-            "max": float(values.max())}
 
 
 class _Server:
@@ -519,19 +233,33 @@ class _Server:
         self.system_id, self.component_id, self.rotor_group = options.system_id, options.component_id, options.rotor_group
         self.plant = build_plant(spec)
         self.sensor = build_sensor(spec)
-        self.logs = _Logs(Path(options.out_dir) if options.out_dir is not None else None, len(SERVER_COLUMNS))
-        self.tlog_clock = _TlogClock()
+        self.logs = Logs(Path(options.out_dir) if options.out_dir is not None else None, len(SERVER_COLUMNS))
+        self.tlog_clock = TlogClock()
         self.endpoint = Endpoint(  # our own counters: no pymavlink per-message bookkeeping
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
             bookkeeping=False, signing_key=options.signing_key,
         )
-        self.commanders = options.commanders(None)  # fixed at the first peer HEARTBEAT without an allow-list
+        # issue 13: who commands (mavlink_bridge.commander), the settings a GCS may change (sitl.live_settings),
+        # and the client services: parameters, commands, routing behind a router (mavlink_bridge.services).
+        self.commander = CommanderPolicy(options.allow)
+        self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
+                                 options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
+        # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
+        # every step, HEARTBEAT 0, SYS_STATUS 1, SYSTEM_TIME 2 at 1 Hz: the only intervals SET_MESSAGE_INTERVAL may ask
+        self.services = ComponentServices(
+            options.system_id, options.component_id, self.live.params(), route=True, mission=True,
+            messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
+            set_interval=FixedIntervals({30: 1e6 / self.rate_hz, 31: 1e6 / self.rate_hz, 0: 1e6, 1: 1e6, 2: 1e6}),
+        )
+        self._src = (0, 0)  # the sender of the command being validated
+        self._motors_fresh = False  # a fresh command is in effect (SYS_STATUS motor-output health)
+        self.answer_sample = -1  # newest sample a commander's command answered (accepted or not): lockstep resume
         # The logged rows not yet written to vehicle.csv (every row without out_dir), and the finite cmd_age_s
         # of those written, in step order (8 bytes a step instead of a whole row of 24 floats).
         self.rows = array("d")
         self.ages = array("d")
         self._next_summary = 0.0  # wall time of the next running summary (_flush)
-        _quantiles(np.zeros(1))  # numpy's first percentile costs ~25 ms (lazy set-up): not in the step loop
+        quantiles(np.zeros(1))  # numpy's first percentile costs ~25 ms (lazy set-up): not in the step loop
         # The scenario's link, emulated in sim time (lockstep, freerun) unless ideal (pass-through).
         link = spec.link
         self.link_mode = "none" if self.clock == "realtime" else "sim_time"
@@ -595,21 +323,26 @@ class _Server:
                     self._accept_command(m, m.time_usec == self.want_usec)
             elif mid == _MSG_HEARTBEAT:
                 self.peer_heartbeats += 1
-                if self.peer is None:
-                    self.peer = {"system": m.get_srcSystem(), "component": m.get_srcComponent(), "type": m.type}
-                    self.commanders = self.o.commanders(self.peer)
+                # issue 13: a GCS never becomes the commander by being heard first (mavlink_bridge.commander);
+                # ``peer`` is the commander once heard, else the first peer
+                src = (m.get_srcSystem(), m.get_srcComponent())
+                self.services.heard(*src, m.type)
+                if self.commander.heard(*src, m.type) or self.peer is None:
+                    self.peer = {"system": src[0], "component": src[1], "type": m.type}
             else:
                 name = m.get_type()
                 self.other_messages[name] = self.other_messages.get(name, 0) + 1
+                self._serve_client(m)  # issue 13: parameters, commands, routing (mavlink_bridge.services)
 
     def _accept_command(self, m: Any, current: bool) -> None:
         """Validate a SET_ACTUATOR_CONTROL_TARGET as it reaches the vehicle; if valid it becomes the newest
         command (applied by the step loop). ``current``: it answers the sample being waited for (lockstep)."""
         self.cmd_received += 1
         h = m._header
-        if (h.srcSystem, h.srcComponent) not in self.commanders:
+        self._src = (h.srcSystem, h.srcComponent)  # issue 13: named in the first refusal's stderr line
+        if (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             self._refuse("not_allowed", f"from {h.srcSystem}/{h.srcComponent}, not a commander "
-                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commanders)) or 'none yet'})")
+                                        f"({', '.join(f'{a}/{b}' for a, b in sorted(self.commander.commanders)) or 'none yet'})")
             return
         comp = m.target_component
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0):
@@ -625,10 +358,12 @@ class _Server:
             return
         usec = m.time_usec
         j = self.step_k if current else self._sample_of(usec)
+        if j > self.answer_sample:
+            self.answer_sample = j  # issue 13: the commander is answering again, even if too old (lockstep resume)
         sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and too_old(self.step_k * self.period_s, sample_t, self.o.max_command_age_s):
+        if not current and too_old(self.step_k * self.period_s, sample_t, self.live.max_command_age_s):
             self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
-                                    f"(max_command_age_s {self.o.max_command_age_s:g})")
+                                    f"(max_command_age_s {self.live.max_command_age_s:g})")
             return
         self.cmd_accepted += 1
         self.cmd_rpm = rpm
@@ -650,7 +385,7 @@ class _Server:
         comp = m.target_component
         h = m._header
         if m.target_system != self.system_id or (comp != self.component_id and comp != 0) or (
-                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commanders:
+                m.group_mlx != self.rotor_group) or (h.srcSystem, h.srcComponent) not in self.commander.commanders:
             pass  # not for us, or not from a commander: refused on delivery, never ends the wait
         elif usec == self.want_usec:
             self.matched = True
@@ -671,6 +406,31 @@ class _Server:
         self.refused[reason] += 1
         if self.refused[reason] == 1:
             self.logs.event(self.step_k * self.period_s, "refused", {"reason": reason, "detail": detail, "first": True})
+        line = self.commander.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
+        if line is not None:
+            print(f"aismc-sitl sim: {line}", file=sys.stderr, flush=True)
+
+    # -- client services (issue 13; the logic is in mavlink_bridge.services, this only sends) ---------
+    def _serve_client(self, m: Any) -> None:
+        handled = self.services.handle(m)
+        ep = self.endpoint
+        for reply in handled.replies:
+            ep.send(reply)  # not through the emulated link: not part of the loop (like the handshake)
+        if handled.forward:
+            ep.forward(m)
+
+    def _commit_settings(self, t_s: float) -> None:
+        """Apply the parameter sets queued since the last step (at this step boundary: the stale policy of
+        ``self.hold`` and the command-age limit); log each as an event."""
+        replies, changes = self.services.commit()
+        for reply in replies:
+            self.endpoint.send(reply)
+        for c in changes:
+            self.logs.event(t_s, "param_set", c.as_dict())
+        self.hold.set_policy(self.live.policy(), self.rate_hz)
+
+    def _sys_status(self) -> Any:
+        return sys_status_message(self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values()))
 
     # -- sending ------------------------------------------------------------------------------------
     def _send(self, msg: Any, t_s: float | None) -> None:
@@ -687,11 +447,9 @@ class _Server:
         return self.down.submit(t_s, (buf, sample, usec), msg.get_type(), len(buf))  # type: ignore[union-attr]
 
     def _heartbeat(self, status: int, t_s: float | None = None) -> None:
-        base = _MAV_MODE_FLAG_CUSTOM_MODE_ENABLED
-        if status == _MAV_STATE_ACTIVE:
-            base |= _MAV_MODE_FLAG_SAFETY_ARMED
+        base, custom = heartbeat_modes(status == _MAV_STATE_ACTIVE)  # issue 13: no custom-mode flag with mode 0
         ep = self.endpoint
-        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, 0, status), t_s)
+        self._send(ep.mav.heartbeat_encode(_MAV_TYPE_QUADROTOR, _MAV_AUTOPILOT_GENERIC, base, custom, status), t_s)
         self._hb_wall_next = time.monotonic() + _HEARTBEAT_INTERVAL_S
 
     def _statustext(self, text: str, t_s: float | None = None) -> None:
@@ -702,21 +460,28 @@ class _Server:
         unix_s = time.time() if self.clock == "realtime" else self.epoch_s + t_s
         ep = self.endpoint
         self._send(ep.mav.system_time_encode(int(round(unix_s * 1e6)), sim_time_ms(t_s)), t_s)
+        # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME; not through the emulated link (not part
+        # of the loop: the link's draws, hence the in-process twin of the run, stay those of the loop's messages)
+        self.endpoint.send(self._sys_status())
 
     # -- phases -------------------------------------------------------------------------------------
     def _wait_peer(self) -> None:
-        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives; NoPeerError after wait_peer_s."""
+        """Heartbeat (STANDBY) at 1 Hz wall until a peer HEARTBEAT arrives (lockstep: a commander's; issue 13,
+        a ground station's never starts lockstep); NoPeerError after wait_peer_s."""
         ep = self.endpoint
         deadline = time.monotonic() + self.o.wait_peer_s
         self._heartbeat(_MAV_STATE_STANDBY)
-        while self.peer is None:
+        lockstep = self.clock == "lockstep"
+        while not (self.commander.present if lockstep else self.peer is not None):
             if self.signal is not None:
                 return
             now = time.monotonic()
             if now >= deadline:
+                heard = f"; {self.commander.waiting_for()}" if lockstep else ""
                 raise NoPeerError(
-                    f"{self.o.url}: no HEARTBEAT from a peer within {self.o.wait_peer_s:g} s "
-                    f"({self.clock} needs the companion or client running; start it, or raise --wait-peer)"
+                    f"{self.o.url}: no HEARTBEAT from a {'commander' if lockstep else 'peer'} within "
+                    f"{self.o.wait_peer_s:g} s ({self.clock} needs the companion or client running; start it, "
+                    f"or raise --wait-peer){heard}"
                 )
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
@@ -769,6 +534,9 @@ class _Server:
                 status = self.status
                 if status is ExitStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
                     status = ExitStatus.STOPPED
+                if status is ExitStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
+                    status = ExitStatus.UNCOMMANDED
+                    self.message = self._uncommanded_message()
                 return self._finish(status)
             except NoPeerError:
                 raise
@@ -779,6 +547,12 @@ class _Server:
             finally:
                 self.endpoint.stop()
                 self.logs.close()
+
+    def _uncommanded_message(self) -> str:
+        refused = ", ".join(f"{k} {v}" for k, v in self.refused.items() if v)
+        who = ", ".join(f"{s}:{c}" for s, c in sorted(self.commander.commanders)) or "none"
+        return (f"uncommanded: none of the {self.cmd_received} rotor commands received was accepted"
+                f"{f' (refused: {refused})' if refused else ''}; commanders {who} ({self.commander.source})")
 
     def _on_signal(self, signum: int) -> None:
         if self.signal is None:
@@ -833,6 +607,8 @@ class _Server:
         timeout_k = 0
 
         self.epoch_s = time.time()
+        if not realtime:  # issue 13: the start STATUSTEXT is stamped at step 0's time, not 0 (tlog time runs forward)
+            tclock.us = int(self.epoch_s * 1e6)
         self.wall_run_start = t0 = monotonic()
         cpu0 = time.process_time()
         next_flush = t0 + _FLUSH_INTERVAL_S
@@ -842,6 +618,8 @@ class _Server:
         for k in range(n_steps):
             t = k * period
             self.step_k = k
+            if self.services.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
+                self._commit_settings(t)
             if not realtime:
                 tclock.us = int((epoch_s + t) * 1e6)
             rpm_now = plant.rotor_rpm
@@ -885,7 +663,7 @@ class _Server:
                             newest = sample
                             want = usec // 1000
                     self.newest_delivered = newest
-                    _send_frames(ep, bufs)
+                    send_frames(ep, bufs)
                 self.rx_new = False
             # -- obtain the command answering sample k (the newest delivered sample, with a link)
             if lockstep:
@@ -895,10 +673,10 @@ class _Server:
                     cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
                     handle(poll())
                     if (self.rx_new and self._sample_of(self.rx_usec) >= timeout_k) if link else (
-                            self.cmd_new and self.cmd_sample >= timeout_k):
+                            self.answer_sample >= timeout_k):  # issue 13: any commander answer since, even too old
                         free = False
                         self.lockstep_resumes += 1
-                        answered = self._sample_of(self.rx_usec) * period if link else self.cmd_time_s
+                        answered = self._sample_of(self.rx_usec) * period if link else self.answer_sample * period
                         logs.event(t, "lockstep_resumed", {"answered_t_s": answered})
                     else:
                         self.free_steps += 1
@@ -988,6 +766,7 @@ class _Server:
             tclock.us = int((self.epoch_s + self.steps_done * period) * 1e6)
 
     def _transition(self, t: float, old: StaleState, new: StaleState, arrival_k: int) -> None:
+        self._motors_fresh = new is StaleState.FRESH
         if new is StaleState.FRESH:
             self.logs.event(t, "fresh", {"from": old.name.lower(), "first": old is StaleState.WAITING})
         else:
@@ -1001,11 +780,11 @@ class _Server:
         stats = dict(self.endpoint.stats)
         bad_by_reason = {k.split(":", 1)[1]: v for k, v in stats.items() if k.startswith("bad_data:")}
         errors = {k: v for k, v in stats.items() if k.startswith(("send_error", "recv_error"))}
-        ages = np.array(self.rows[_AGE_COL :: len(SERVER_COLUMNS)])  # not yet written (all without out_dir)
+        ages = np.array(self.rows[AGE_COL :: len(SERVER_COLUMNS)])  # not yet written (all without out_dir)
         ages = ages[np.isfinite(ages)]
         if self.ages:  # those written before them: every step's, in order (no copy when all are written)
             ages = np.concatenate((np.frombuffer(self.ages), ages)) if ages.size else np.frombuffer(self.ages)
-        age_stats = _quantiles(ages)
+        age_stats = quantiles(ages)
         del ages  # may be a view of self.ages: released before the array grows again
         return {
             "status": status,
@@ -1051,8 +830,10 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
-            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commanders)],
-            "commanders_from": "allow-list" if self.o.allow is not None else "first peer heartbeat",
+            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commander.commanders)],
+            "commanders_from": self.commander.source,
+            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.commander.heard_ids.items())},  # issue 13
+            "clients": self.services.summary(),  # issue 13: parameters, commands, forwarded messages
             "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,
@@ -1159,7 +940,7 @@ class _Server:
         summary = self._summary(label, self.message)
         self.logs.write_summary(summary)
         if self.logs.out_dir is not None:  # the rows are in vehicle.csv only: read back when first asked for
-            data: Mapping[str, np.ndarray] = _CsvColumns(self.logs.files["vehicle_csv"], SERVER_COLUMNS)
+            data: Mapping[str, np.ndarray] = CsvColumns(self.logs.files["vehicle_csv"], SERVER_COLUMNS)
         else:
             n = len(self.rows) // len(SERVER_COLUMNS)
             arr = np.frombuffer(self.rows, dtype=float).reshape(n, len(SERVER_COLUMNS)).copy()
@@ -1193,134 +974,3 @@ def serve(
     """
     with profile_from_env("sim"):
         return _Server(spec, options).run(ready, progress)
-
-
-# --------------------------------------------------------------------------------------------------
-# Command line
-
-
-def _add_arguments(p: argparse.ArgumentParser) -> None:
-    d = ServerOptions(url="")
-    p.add_argument("scenario", nargs="?", help="scenario YAML file (required unless --resolved-spec is given)")
-    p.add_argument("--connect", required=True, metavar="URL",
-                   help="pymavlink connection string: udpin:, udpout:, tcp: or tcpin: followed by HOST:PORT")
-    p.add_argument("--clock", choices=CLOCK_MODES, default=None, help="pacing; default: the scenario's clock")
-    p.add_argument("--speedup", type=float, default=d.speedup, help="realtime: sim seconds per wall second")
-    p.add_argument("--sysid", type=int, default=d.system_id, help="our MAVLink system id")
-    p.add_argument("--compid", type=int, default=d.component_id, help="our MAVLink component id (1 = autopilot)")
-    p.add_argument("--attitude-rate", type=float, default=None, metavar="HZ",
-                   help="ATTITUDE rate = simulation step rate; default: the scenario's control_rate_hz")
-    p.add_argument("--group", type=int, default=d.rotor_group, help="SET_ACTUATOR_CONTROL_TARGET.group_mlx accepted")
-    p.add_argument("--lockstep-timeout", type=float, default=d.lockstep_timeout_s, metavar="S",
-                   help="lockstep: wall time to wait for the command answering a sample")
-    p.add_argument("--stale-policy", choices=STALE_POLICIES, default=d.stale_policy,
-                   help="what the rotors do without a fresh command")
-    p.add_argument("--stale-timeout", type=float, default=d.stale_timeout_s, metavar="S",
-                   help="sim time without a fresh command before the stale policy acts")
-    p.add_argument("--max-command-age", type=float, default=d.max_command_age_s, metavar="S",
-                   help="refuse a command answering a sample older than this (sim s; inf: no limit)")
-    p.add_argument("--hover-decay", type=float, default=d.hover_decay_s, metavar="S",
-                   help="stale policy hover: time constant of the decay to hover speed")
-    p.add_argument("--wait-peer", type=float, default=d.wait_peer_s, metavar="S",
-                   help="wall time to wait for a peer HEARTBEAT before step 0 (realtime/freerun: 0 = start at once)")
-    p.add_argument("--out", metavar="DIR",
-                   help="write vehicle.csv, vehicle_summary.json, events.jsonl and telemetry.tlog here")
-    p.add_argument("--cpu", type=int, default=None, metavar="N", help="pin this process to CPU N (Linux)")
-    p.add_argument("--controller", help="NAME or NAME:PRESET, recorded with the run; default: the scenario's")
-    p.add_argument("--seed", type=int, help="replace the scenario's seed")
-    p.add_argument("--set", action="append", metavar="PATH=VALUE",
-                   help="override a scenario field before validation, e.g. --set duration_s=5 (YAML value); repeatable")
-    p.add_argument("--allow", action="append", metavar="SYS:COMP", type=_sys_comp,
-                   help="accept rotor commands only from this MAVLink system:component (repeatable); "
-                        "default: only from the first peer whose HEARTBEAT is heard")
-    add_key_argument(p, "sign everything sent, refuse unsigned, wrongly signed and replayed frames")
-    p.add_argument("--resolved-spec", metavar="FILE", help=argparse.SUPPRESS)
-
-
-def _sys_comp(text: str) -> tuple[int, int]:
-    """``SYS:COMP`` -> (system id, component id), each 0..255."""
-    parts = text.split(":")
-    try:
-        pair = (int(parts[0]), int(parts[1])) if len(parts) == 2 else None
-    except ValueError:
-        pair = None
-    if pair is None or not all(0 <= v <= 255 for v in pair):
-        raise argparse.ArgumentTypeError(f"{text!r}: expected SYSTEM:COMPONENT, two integers 0..255 (e.g. 1:191)")
-    return pair
-
-
-def add_parser(subparsers: Any) -> None:
-    """Register ``sim`` on the ``aismc-sitl`` subparsers."""
-    p = subparsers.add_parser(
-        "sim", help="run the flight model as a MAVLink vehicle (like PX4/ArduPilot SITL)",
-        description=__doc__.splitlines()[0], formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _add_arguments(p)
-    p.set_defaults(func=cmd_sim)
-
-
-def _error(message: str, code: int) -> int:
-    print(f"aismc-sitl sim: error: {message}", file=sys.stderr, flush=True)
-    return code
-
-
-def cmd_sim(args: argparse.Namespace) -> int:
-    """``aismc-sitl sim``; the exit code. Stdout carries JSON lines only, one object each:
-    ``{"event": "ready", "peer": ...}`` once, ``{"event": "progress", "t_s": .., "steps": ..}`` about once a
-    wall second, and ``{"event": "end", "status": .., "steps": .., "exit_code": ..}`` at the end."""
-    die_with_parent()
-    try:
-        if args.resolved_spec:
-            if args.scenario or args.set:
-                raise ValueError("--resolved-spec replaces SCENARIO and --set; give one or the other")
-            scenario: Any = load_spec(args.resolved_spec)
-            overrides = None
-        elif args.scenario:
-            scenario = args.scenario
-            overrides = dict(parse_override(item) for item in args.set or ())
-        else:
-            raise ValueError("SCENARIO is required (or --resolved-spec FILE)")
-        spec = resolve_spec(scenario, args.controller, args.seed, overrides)
-        options = ServerOptions(
-            url=args.connect, clock=args.clock, speedup=args.speedup, system_id=args.sysid,
-            component_id=args.compid, attitude_rate_hz=args.attitude_rate, rotor_group=args.group,
-            lockstep_timeout_s=args.lockstep_timeout, stale_policy=args.stale_policy,
-            stale_timeout_s=args.stale_timeout, max_command_age_s=args.max_command_age, hover_decay_s=args.hover_decay, wait_peer_s=args.wait_peer,
-            out_dir=Path(args.out) if args.out else None, cpu=args.cpu,
-            allow=tuple(args.allow) if args.allow else None, signing_key=load_key(args.signing_key_file),
-        )
-        warn_if_exposed("aismc-sitl sim", options.url, options.signing_key is not None)
-        if (options.clock or spec.clock) == "realtime" and not spec.link.is_ideal:
-            print("aismc-sitl sim: warning: the scenario's link is not emulated in realtime; run "
-                  "'aismc-sitl relay' between the flight model and the companion", file=sys.stderr, flush=True)
-        result = serve(
-            spec, options,
-            ready=emit,
-            progress=lambda t_s, n: emit({"event": "progress", "t_s": t_s, "steps": n}),
-        )
-    except NoPeerError as exc:
-        return _error(str(exc), EXIT_NO_PEER)
-    except (ScenarioError, EndpointError, ValueError, TypeError, FileNotFoundError, OSError) as exc:  # SigningError too
-        return _error(str(exc), EXIT_BAD_INPUT)
-    end = {"event": "end", "status": result.summary["status"], "message": result.message,
-           "steps": result.summary["steps"], "exit_code": result.exit_code}
-    emit(end)
-    return result.exit_code
-
-
-def main(argv: Sequence[str] | None = None) -> int:
-    """``python -m aismc_sitl.flight_model ARGS`` = ``aismc-sitl sim ARGS``."""
-    parser = argparse.ArgumentParser(
-        prog="aismc-sitl sim", description=__doc__.splitlines()[0],
-        formatter_class=argparse.ArgumentDefaultsHelpFormatter,
-    )
-    _add_arguments(parser)
-    args = parser.parse_args(argv)
-    try:
-        return cmd_sim(args)
-    except KeyboardInterrupt:  # before serve() installed its handlers
-        return EXIT_SIGINT
-
-
-if __name__ == "__main__":  # pragma: no cover
-    sys.exit(main())

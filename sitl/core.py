@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
 Contract: pure bookkeeping over simulated time, no sockets and no clocks. The flight-model process
-(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:mod:`sitl.linked`) both decide
+(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:func:`sitl.runner.run_linked`) both decide
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is
@@ -106,12 +106,17 @@ class CommandHold:
         self.state = StaleState.WAITING
         self.stale_since_s = 0.0
         self.state_steps = [0] * len(StaleState)
-        self._limit = int(math.floor(policy.stale_timeout_s * rate_hz + 1e-9))  # steps a command stays fresh
-        self._policy_state = _POLICY_STATE[policy.stale_policy]
-        self._decay_s = policy.hover_decay_s
+        self.set_policy(policy, rate_hz)
         self._hover = hover_rpm
         self._hover4 = (hover_rpm,) * 4
         self._cut4 = (min_rpm,) * 4
+
+    def set_policy(self, policy: CommandPolicy, rate_hz: float) -> None:
+        """Use ``policy`` from the next :meth:`select` on (a setting changed at a step boundary); the command
+        in effect and the stale state carry over."""
+        self._limit = int(math.floor(policy.stale_timeout_s * rate_hz + 1e-9))  # steps a command stays fresh
+        self._policy_state = _POLICY_STATE[policy.stale_policy]
+        self._decay_s = policy.hover_decay_s
 
     def arrived(self, k: int, rpm: Sequence[float]) -> None:
         """A new accepted command (rotor speeds, rpm) takes effect at step ``k``."""
