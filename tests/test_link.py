@@ -23,10 +23,6 @@ from mavlink_bridge.frozen import FrozenDict
 from mavlink_bridge import link as link_module
 from mavlink_bridge.link import LINK_STREAMS, STAT_KEYS, direction_summary
 
-
-def LinkDirection(spec, seed, **kw):  # noqa: N802 - the class, on the down stream unless told
-    """A :class:`mavlink_bridge.link.LinkDirection` on the down stream (the tests of one direction)."""
-    return link_module.LinkDirection(spec, seed, stream=kw.pop("stream", LINK_STREAMS["down"]), **kw)
 from mavlink_bridge.link_spec import (
     PRESETS,
     DirectionSpec,
@@ -36,6 +32,11 @@ from mavlink_bridge.link_spec import (
     Outage,
     link_preset,
 )
+
+
+def LinkDirection(spec, seed, **kw):  # noqa: N802 - the class, on the down stream unless told
+    """A :class:`mavlink_bridge.link.LinkDirection` on the down stream (the tests of one direction)."""
+    return link_module.LinkDirection(spec, seed, stream=kw.pop("stream", LINK_STREAMS["down"]), **kw)
 
 US = 1_000_000
 
