@@ -832,15 +832,25 @@ def test_lockstep_resumes_when_the_returning_answers_are_too_old(procs, tmp_path
     """After a timeout the vehicle free-runs far ahead, so the commander's next answers are refused as too
     old; they still prove it is back, and lockstep resumes (a late companion is not refused forever)."""
     port = free_udp_port()
+    # 200 s of sim: free-running the rest of it takes the vehicle about a second of wall time, so the answers
+    # of a client back after 0.05 s arrive while it still free-runs, however loaded the machine (with 20 s
+    # the vehicle could reach the end first, a race, not the rule under test).
     proc = start_sim(port, "--clock", "lockstep", "--lockstep-timeout", "0.2", "--max-command-age", "0.03",
-                     "--set", "duration_s=20", "--out", str(tmp_path))
+                     "--set", "duration_s=200", "--out", str(tmp_path))
     procs.append(proc)
     client = Client(port)
     procs.append(client)
     client.hello()
     seen = 0
     deadline = time.monotonic() + 60.0
-    while time.monotonic() < deadline and not is_poweroff(msg := client.recv()):
+    while time.monotonic() < deadline:
+        msg = client.pending.pop(0) if client.pending else client.conn.recv_match(blocking=True, timeout=1.0)
+        if msg is None:
+            if proc.poll() is not None:  # the run ended; its final heartbeats may have been lost in the backlog
+                break
+            continue
+        if is_poweroff(msg):
+            break
         if msg.get_type() != "ATTITUDE":
             continue
         seen += 1
