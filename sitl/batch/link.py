@@ -26,8 +26,8 @@ companion answering every sample it is given), with the command policy ``policy`
 Each message's draws are :func:`mavlink_bridge.counter_rng.uniform_array` of the direction's seed
 (``derived_seeds(seed)[3]`` down, ``[2]`` up, as the flight model seeds them), its stream, and counter
 ``ordinal * LINK_WIDTH + slot`` (slot 0 loss, 1 jitter): a pure function of the message's ordinal in
-its direction. The scalar link still draws from ``random.Random``: until it moves to this generator a
-lossy batch sample and its scalar replay agree in distribution only.
+its direction. The scalar link (:mod:`mavlink_bridge.link`) draws the same counters, so a batch sample and
+its scalar replay draw the same numbers.
 
 Not modelled here (a clear :class:`UnsupportedLink` naming the field; the scalar engine models them):
 a serial line (``baud``), ``per_message`` entries, ``duplicate_p`` and ``reorder_p``.

@@ -6,9 +6,8 @@ operations), with the measured yaw wrapped to (-pi, pi] like :func:`controller.k
 
 Noise: ``z`` is :func:`mavlink_bridge.counter_rng.normal_array` of the vehicle's sensor seed
 (``derived_seeds(seed)[1]``, as the scalar sensor is seeded), stream ``STREAM_SENSOR`` and counter
-``step * 6 + component`` (roll, pitch, yaw, p, q, r). The scalar sensor still draws from
-``random.Random``: until it moves to the counter generator (:func:`scalar_noise` is the scalar form), a
-noisy batch sample and its scalar replay agree in distribution, not draw for draw.
+``step * 6 + component`` (roll, pitch, yaw, p, q, r). The scalar sensor (:mod:`sitl.sensors`) draws the
+same counters, so a batch sample and its scalar replay draw the same numbers.
 """
 
 from __future__ import annotations
@@ -20,12 +19,12 @@ import numpy as np
 
 from mavlink_bridge.counter_rng import STREAM_SENSOR, counter, normal_array
 
+from ..sensors import SENSOR_WIDTH
 from ..spec import ScenarioSpec
 from .plant import seeds_of
 
 __all__ = ["BatchSensor", "SENSOR_WIDTH", "scalar_noise", "wrap_pi_array"]
 
-SENSOR_WIDTH = 6  # counters per step: one per measured component
 _PI = math.pi
 _TWO_PI = 2.0 * math.pi
 _HALF_TURN = math.pi  # |remainder| <= pi
