@@ -96,6 +96,7 @@ RELAY_COMPONENT = 240  # MAV_COMP_ID_UDP_BRIDGE
 DATAGRAM_MAX_BYTES = 1400  # frames due together are joined into datagrams up to this size (below a 1500 MTU)
 
 _PROG = "aismc-sitl relay"
+_MAX_READS_PER_WAKE = 64  # datagrams read from one socket before the due frames are forwarded again
 _MAX_WAIT_S = 0.010  # longest single select(): signals, heartbeats and --duration are handled promptly
 _TICK_PERIOD_S = 1.0  # wall seconds between --verbose lines and tlog flushes
 _HEARTBEAT_PERIOD_S = 1.0
@@ -489,15 +490,21 @@ class _Relay:
             readable, _, _ = sel(fds, [], [], timeout if timeout > 0.0 else 0.0)
             if not readable:
                 continue
-            t_s = mono() - t0  # arrival: stamped before parsing
             for fd in readable:
                 entry = by_fd.get(fd)
                 if entry is None:
                     stop.drain()
                     continue
                 ep, path = entry
-                for msg in ep.poll():
-                    path.submit(t_s, msg)
+                # One datagram at a time, each stamped just before it is read: a datagram that arrives
+                # while earlier ones are handled is never stamped before its arrival (that would deliver
+                # it early). At most _MAX_READS_PER_WAKE per wake, so a flood cannot starve the forwarding.
+                for i in range(_MAX_READS_PER_WAKE):
+                    if i and not ep.wait(0.0):
+                        break
+                    t_s = mono() - t0  # arrival: stamped before reading
+                    for msg in ep.poll(i == 0, max_datagrams=1):
+                        path.submit(t_s, msg)
 
     def summary(self, exit_: RelayExit, message: str) -> dict[str, Any]:
         o = self.options

@@ -574,15 +574,17 @@ class Endpoint:
         """
         self.write_frames([self.frame(msg) for msg in msgs])
 
-    def poll(self, readable: bool = False) -> list[Any]:
+    def poll(self, readable: bool = False, max_datagrams: int | None = None) -> list[Any]:
         """Every valid message that has arrived, in order, without blocking. Garbage is counted.
 
         Over UDP each datagram is parsed on its own (the parser is reset between datagrams), so a
         truncated or corrupt datagram cannot swallow the valid frames of the next one. ``readable``:
         the caller has just seen the socket readable (:meth:`wait`), so the first read need not ask.
+        ``max_datagrams`` (UDP): read at most this many datagrams, for a caller that stamps each one's
+        arrival time itself (the relay).
         """
         if self.scheme != "tcp" and self.scheme != "tcpin":
-            return self._poll_datagrams(readable)
+            return self._poll_datagrams(readable, max_datagrams)
         out = []
         conn = self.conn
         while not self.peer_closed:
@@ -640,8 +642,9 @@ class Endpoint:
             conn.last_address = addr
         return data
 
-    def _poll_datagrams(self, ready: bool = False) -> list[Any]:
+    def _poll_datagrams(self, ready: bool = False, max_datagrams: int | None = None) -> list[Any]:
         out: list[Any] = []
+        left = -1 if max_datagrams is None else max_datagrams
         mav = self.conn.mav
         fast = self._fast
         stats = self.stats
@@ -650,7 +653,7 @@ class Endpoint:
         empty = 0
         sock = self._sock
         conn = self.conn
-        while True:
+        while left != 0:
             if ready:
                 ready = False
             elif readable is not None and not readable(0):
@@ -679,6 +682,7 @@ class Endpoint:
                     break
                 continue
             empty = 0
+            left -= 1
             msgs = self._parse_fast(data) if fast else None
             if msgs is not None:
                 mav.total_bytes_received += len(data)
