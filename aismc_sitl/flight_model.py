@@ -53,7 +53,7 @@ from mavlink_bridge.wire import (
 
 from sitl.live_settings import LiveSettings
 from sitl.runner import ExitStatus, build_plant, build_sensor, derived_seeds
-from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, too_old, within_limits
+from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, divergence_message, too_old, within_limits
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
@@ -731,7 +731,7 @@ class _Server:
             if not within_limits(*x, limit):
                 self.status = ExitStatus.DIVERGED
                 t_end = (k + 1) * period
-                self.message = f"diverged at t={t_end:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
+                self.message = divergence_message(t_end, x.roll, x.pitch)
                 logs.event(t_end, "diverged", {"roll": x.roll, "pitch": x.pitch})
                 break
             now = monotonic()

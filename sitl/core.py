@@ -26,6 +26,7 @@ __all__ = [
     "CommandHold",
     "too_old",
     "within_limits",
+    "divergence_message",
     "AGE_SLACK_S",
 ]
 
@@ -87,6 +88,11 @@ def within_limits(roll: float, pitch: float, yaw: float, p: float, q: float, r: 
     return (-limit_rad < roll < limit_rad and -limit_rad < pitch < limit_rad
             and (math.isfinite(yaw + p + q + r)
                  or (math.isfinite(yaw) and math.isfinite(p) and math.isfinite(q) and math.isfinite(r))))
+
+
+def divergence_message(t_s: float, roll_rad: float, pitch_rad: float) -> str:
+    """What a run that left the envelope at sim time ``t_s`` says (the one wording of every loop)."""
+    return f"diverged at t={t_s:.3f} s: roll={roll_rad:.3f} rad, pitch={pitch_rad:.3f} rad"
 
 
 class CommandHold:

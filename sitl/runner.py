@@ -40,7 +40,7 @@ from mavlink_bridge.wire import (
     wire_rotor_rpm,
 )
 
-from .core import CommandHold, CommandPolicy, StaleState, too_old, within_limits
+from .core import CommandHold, CommandPolicy, StaleState, divergence_message, too_old, within_limits
 from .disturbances import DisturbanceModel
 from .metrics import summarize
 from .verdict import judge
@@ -286,7 +286,7 @@ def run_inprocess(
         x = plant.state
         if not within_limits(*x, limit):
             status = ExitStatus.DIVERGED
-            message = f"diverged at t={t + period:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
+            message = divergence_message(t + period, x.roll, x.pitch)
             break
         if progress is not None and k % tick == 0:
             progress(k / n_steps)
@@ -525,7 +525,7 @@ def run_linked(
         x = plant.state
         if not within_limits(*x, limit):
             status = ExitStatus.DIVERGED
-            message = f"diverged at t={t + period:.3f} s: roll={x.roll:.3f} rad, pitch={x.pitch:.3f} rad"
+            message = divergence_message(t + period, x.roll, x.pitch)
             break
         if progress is not None and k % tick == 0:
             progress(k / n_steps)
