@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 __all__ = [
+    "ExitStatus",
     "StaleState",
     "STALE_POLICIES",
     "CommandPolicy",
@@ -32,6 +33,16 @@ __all__ = [
 
 STALE_POLICIES = ("hold", "hover", "cut")
 AGE_SLACK_S = 1e-9  # float slack of the command-age comparison (ages are whole periods)
+
+
+class ExitStatus(enum.Enum):
+    """How a run ended; the value is a sentence for people."""
+
+    COMPLETED = "completed: ran to the end of the scenario"
+    DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
+    CONTROLLER_FAULT = "stopped: the controller returned a non-finite torque"
+    STOPPED = "stopped: the run ended early (interrupted, or a process of the MAVLink loop failed)"
+    UNCOMMANDED = "uncommanded: the flight model accepted no rotor command (every one refused, or none sent)"
 
 
 class StaleState(enum.IntEnum):

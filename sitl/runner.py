@@ -7,7 +7,6 @@ the control stack computes rotor speeds, and the plant integrates to ``t_{k+1}``
 
 from __future__ import annotations
 
-import enum
 import json
 import math
 import time
@@ -26,21 +25,18 @@ from controller.stack import ControlStack
 from controller.types import AXES
 from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
 from mavlink_bridge.wire import (
-    CommandRejected,
     attitude_fields,
-    controls_to_rpm,
     ms_to_s,
     quaternion_wxyz,
-    sample_of,
     s_to_usec,
     sim_time_ms,
-    usec_to_s,
     wire_attitude,
     wire_controls,
     wire_rotor_rpm,
 )
 
-from .core import CommandHold, CommandPolicy, StaleState, divergence_message, too_old, within_limits
+from .core import CommandPolicy, ExitStatus, StaleState, divergence_message, within_limits
+from .step_core import SimClock, StepCore, StopRun
 from .disturbances import DisturbanceModel
 from .metrics import summarize
 from .verdict import judge
@@ -74,16 +70,6 @@ CONTROL_COLUMNS = ("roll_ref", "pitch_ref", "yaw_ref", "u_roll", "u_pitch", "u_y
 # Columns every run ends with: sensor-to-actuator delay of the command in effect (sim s), its StaleState
 # code, and whether the link delivered the step's ATTITUDE to the controller (1) or lost it (0).
 LINK_COLUMNS = ("cmd_age_s", "stale_state", "delivered")
-
-
-class ExitStatus(enum.Enum):
-    """How a run ended; the value is a sentence for people."""
-
-    COMPLETED = "completed: ran to the end of the scenario"
-    DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
-    CONTROLLER_FAULT = "stopped: the controller returned a non-finite torque"
-    STOPPED = "stopped: the run ended early (interrupted, or a process of the MAVLink loop failed)"
-    UNCOMMANDED = "uncommanded: the flight model accepted no rotor command (every one refused, or none sent)"
 
 
 def derived_seeds(seed: int) -> tuple[int, ...]:
@@ -413,54 +399,66 @@ def run_linked(
     a lockstep MAVLink run of the same scenario and seed bit for bit, logs in the same columns
     (the controller columns of each step from the sample its command answered, NaN before the first).
     """
-    policy.check()
     wall0 = time.perf_counter()
-    plant = build_plant(spec)
-    sensor = build_sensor(spec)
-    stack = build_control_stack(spec)
     link = spec.link
     seeds = derived_seeds(spec.seed)
     down = LinkDirection(link.down, int(seeds[3]), stream=LINK_STREAMS["down"])
     up = LinkDirection(link.up, int(seeds[2]), stream=LINK_STREAMS["up"])
-    period = spec.control_period_s
     rate = spec.control_rate_hz
     n_steps = int(round(spec.duration_s * rate))
-    steps_per_s = max(1, int(round(rate)))
-    limit = spec.divergence_limit_rad
     v = spec.vehicle
-    rpm_lo, rpm_hi = v.rotor_min_rpm, v.rotor_max_rpm
-    hold = CommandHold(policy, rate, v.hover_rpm, rpm_lo)
-    tel_keys = tuple(stack.telemetry())
-    telemetry_values = _telemetry_values(stack.controller)
-    n_ctrl = len(CONTROL_COLUMNS) + len(tel_keys)
-    nan_ctrl = (math.nan,) * n_ctrl
-    columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tel_keys + LINK_COLUMNS
-    frames = _Frames(link.down.baud is not None or link.up.baud is not None)
-    # SYSTEM_TIME's Unix time (lockstep: epoch + sim time) plays no part but in its frame size.
-    epoch_us = int(time.time() * 1e6)
-    log: list[float] = []
-    log_row = log.extend
-    status = ExitStatus.COMPLETED
-    message = ""
-    tick = max(1, n_steps // 100)
-    measure = sensor.measure
-    advance = plant.advance
-    step = stack.step
-    reference = stack.reference
-    answered: dict[int, tuple[float, ...]] = {}  # sample -> the controller's columns for it
-    newest_delivered = -1
-    cmd_sample = -1
-    cmd_sample_t = math.nan
-    ctrl_row = nan_ctrl
-    counts = {"accepted": 0, "refused": {"out_of_range": 0, "non_finite": 0, "too_old": 0}, "answered": 0}
-    # The flight model's first message through the link: its start STATUSTEXT, offered at t = 0.
-    text = f"aismc-sitl: {spec.name[:20]} lockstep {rate:g} Hz"[:50].encode("ascii", "replace")
-    down.submit(0.0, None, "STATUSTEXT", frames.size(lambda m: m.statustext_encode(6, text)))
-    x = plant.state
-    for k in range(n_steps):
-        t = k * period
-        rpm_now = plant.rotor_rpm
-        meas = measure(x)
+    core = StepCore(build_plant(spec), build_sensor(spec), policy, rate, n_steps, spec.divergence_limit_rad,
+                    v.hover_rpm, v.rotor_min_rpm, v.rotor_max_rpm, down, up)
+    source = _LinkedStack(spec, core)
+    core.run(source, SimClock(n_steps, progress))
+    if progress is not None:
+        progress(1.0)
+    data = columns_from_flat(source.columns, source.log)
+    wall = time.perf_counter() - wall0
+    summary = build_summary(spec, fill_for_metrics(data), core.status, core.message, wall_time_s=wall,
+                            transport="inprocess+link")
+    summary["link"] = {
+        "mode": "sim_time",
+        "down": direction_summary(down, link.down, "ATTITUDE"),
+        "up": direction_summary(up, link.up, _UP_TYPE),
+        "commands": {"accepted": core.accepted, "refused": source.refused, "answered": source.answered_count},
+        "stale_time_s": {s.name.lower(): core.hold.state_steps[s] * core.period_s for s in StaleState},
+    }
+    return RunResult(spec, source.columns, data, summary, core.status, core.message)
+
+
+class _LinkedStack:
+    """The command source of :func:`run_linked`: the flight model's messages offered to the link, and the
+    control stack behind the companion's sample policy (the newest ATTITUDE delivered, if newer than every
+    one before; duplicates and older samples dropped) answering through it (:class:`~sitl.step_core.StepCore`)."""
+
+    def __init__(self, spec: ScenarioSpec, core: StepCore):
+        self.core = core
+        self.stack = stack = build_control_stack(spec)
+        self.step, self.reference = stack.step, stack.reference
+        self.telemetry_values = _telemetry_values(stack.controller)
+        tel_keys = tuple(stack.telemetry())
+        self.nan_ctrl = (math.nan,) * (len(CONTROL_COLUMNS) + len(tel_keys))
+        self.columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tel_keys + LINK_COLUMNS
+        link = spec.link
+        self.frames = _Frames(link.down.baud is not None or link.up.baud is not None)
+        self.steps_per_s = max(1, int(round(spec.control_rate_hz)))
+        self.epoch_us = int(time.time() * 1e6)  # SYSTEM_TIME's Unix time plays no part but in its frame size
+        self.rpm_lo, self.rpm_hi = core.rpm_lo, core.rpm_hi
+        self.submit_down, self.submit_up = core.down.submit, core.up.submit  # type: ignore[union-attr]
+        self.log: list[float] = []  # one flat list of numbers, row after row
+        self.answered: dict[int, tuple[float, ...]] = {}  # sample -> the controller's columns for it
+        self.answered_count = 0
+        self.refused = {"out_of_range": 0, "non_finite": 0, "too_old": 0}
+        self.newest_delivered = -1
+        self.ref_k: Any = None
+        # The flight model's first message through the link: its start STATUSTEXT, offered at t = 0.
+        text = f"aismc-sitl: {spec.name[:20]} lockstep {spec.control_rate_hz:g} Hz"[:50].encode("ascii", "replace")
+        self.submit_down(0.0, None, "STATUSTEXT", self.frames.size(lambda m: m.statustext_encode(6, text)))
+
+    def publish(self, k: int, t: float, meas: Any) -> float:
+        frames = self.frames
+        submit = self.submit_down
         ms = sim_time_ms(t)
         t_w, m_w = wire_attitude(t, meas)
         if frames.needed:  # the fields exactly as the flight model packs them
@@ -470,78 +468,50 @@ def run_linked(
             q_size = frames.size(lambda m: m.attitude_quaternion_encode(ms, *qw, *fields[4:]))
         else:
             a_size = q_size = 0
-        ref_k = reference(t_w)  # the reference at the sample's time: logged now, used when it is answered
-        delivered = 0.0 if down.submit(t, (k, t_w, m_w, ref_k), "ATTITUDE", a_size) is None else 1.0
-        down.submit(t, None, "ATTITUDE_QUATERNION", q_size)
-        if k % steps_per_s == 0:
-            down.submit(t, None, "HEARTBEAT", frames.size(lambda m: m.heartbeat_encode(2, 0, 129, 0, 4)))
-            down.submit(t, None, "SYSTEM_TIME", frames.size(
-                lambda m: m.system_time_encode(epoch_us + int(round(t * 1e6)), ms)))
-        # The companion answers the newest ATTITUDE delivered now if it is newer than every one before.
+        self.ref_k = ref_k = self.reference(t_w)  # the reference at the sample's time: logged now, used when answered
+        delivered = 0.0 if submit(t, (k, t_w, m_w, ref_k), "ATTITUDE", a_size) is None else 1.0
+        submit(t, None, "ATTITUDE_QUATERNION", q_size)
+        if k % self.steps_per_s == 0:
+            submit(t, None, "HEARTBEAT", frames.size(lambda m: m.heartbeat_encode(2, 0, 129, 0, 4)))
+            submit(t, None, "SYSTEM_TIME", frames.size(
+                lambda m: m.system_time_encode(self.epoch_us + int(round(t * 1e6)), ms)))
+        return delivered
+
+    def deliver(self, k: int, t: float, due: list[Any]) -> None:
+        """The companion answers the newest ATTITUDE delivered now if it is newer than every one before."""
         want = None
-        for payload in down.pop_due(t):
-            if payload is not None and payload[0] > newest_delivered:
-                newest_delivered = payload[0]
+        for payload in due:
+            if payload is not None and payload[0] > self.newest_delivered:
+                self.newest_delivered = payload[0]
                 want = payload
-        if want is not None:
-            j, tj, mj, ref_j = want
-            try:
-                out = step(tj, mj, ref_j)
-            except (ArithmeticError, ValueError) as exc:
-                status, message = ExitStatus.CONTROLLER_FAULT, f"{type(exc).__name__}: {exc} at t={tj:.6f} s"
-                break
-            ref, tq, _applied, sat, rpm_cmd = out
-            controls = wire_controls(rpm_cmd, rpm_lo, rpm_hi)
-            if not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
-                status, message = ExitStatus.CONTROLLER_FAULT, f"non-finite rotor command {rpm_cmd} rpm at t={tj:.6f} s"
-                break
-            answered[j] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *(1.0 * s for s in sat),
-                           *telemetry_values())
-            counts["answered"] += 1
-            up.submit(t, (s_to_usec(tj), controls), _UP_TYPE, _CMD_FRAME_BYTES)
-        new_rpm = None
-        for usec, controls in up.pop_due(t):
-            try:
-                rpm = controls_to_rpm(controls, rpm_lo, rpm_hi)
-            except CommandRejected as exc:
-                counts["refused"][exc.reason] += 1
-                continue
-            jj = sample_of(usec, k, rate)
-            sample_t = jj * period if jj >= 0 else usec_to_s(usec)
-            if jj != k and too_old(t, sample_t, policy.max_command_age_s):
-                counts["refused"]["too_old"] += 1
-                continue
-            counts["accepted"] += 1
-            new_rpm = rpm
-            cmd_sample, cmd_sample_t = jj, sample_t
-            ctrl_row = answered.get(jj, nan_ctrl)  # kept: a duplicate or a late copy may be accepted again
-        if new_rpm is not None:
-            hold.arrived(k, new_rpm)
-        rpm_apply = hold.select(k, t)
-        age = (k - cmd_sample) * period if cmd_sample >= 0 else t - cmd_sample_t
-        log_row([t, *x, *rpm_now, ref_k.roll.angle, ref_k.pitch.angle, ref_k.yaw.angle, *ctrl_row[3:], age,
-                 float(hold.state), delivered])
-        advance(period, rpm_apply)
-        x = plant.state
-        if not within_limits(*x, limit):
-            status = ExitStatus.DIVERGED
-            message = divergence_message(t + period, x.roll, x.pitch)
-            break
-        if progress is not None and k % tick == 0:
-            progress(k / n_steps)
-    if progress is not None:
-        progress(1.0)
-    data = columns_from_flat(columns, log)
-    wall = time.perf_counter() - wall0
-    summary = build_summary(spec, fill_for_metrics(data), status, message, wall_time_s=wall, transport="inprocess+link")
-    summary["link"] = {
-        "mode": "sim_time",
-        "down": direction_summary(down, link.down, "ATTITUDE"),
-        "up": direction_summary(up, link.up, _UP_TYPE),
-        "commands": counts,
-        "stale_time_s": {s.name.lower(): hold.state_steps[s] * period for s in StaleState},
-    }
-    return RunResult(spec, columns, data, summary, status, message)
+        if want is None:
+            return
+        j, tj, mj, ref_j = want
+        try:
+            out = self.step(tj, mj, ref_j)
+        except (ArithmeticError, ValueError) as exc:
+            raise StopRun(ExitStatus.CONTROLLER_FAULT, f"{type(exc).__name__}: {exc} at t={tj:.6f} s") from None
+        ref, tq, _applied, sat, rpm_cmd = out
+        controls = wire_controls(rpm_cmd, self.rpm_lo, self.rpm_hi)
+        if not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
+            raise StopRun(ExitStatus.CONTROLLER_FAULT, f"non-finite rotor command {rpm_cmd} rpm at t={tj:.6f} s")
+        self.answered[j] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *(1.0 * s for s in sat),
+                            *self.telemetry_values())
+        self.answered_count += 1
+        self.submit_up(t, (s_to_usec(tj), controls), _UP_TYPE, _CMD_FRAME_BYTES)
+
+    def arrived(self, payload: tuple[int, Sequence[float]]) -> None:
+        refusal = self.core.accept(payload[0], payload[1], False)
+        if refusal is not None:
+            self.refused[refusal[0]] += 1
+
+    def row(self, t: float, x: Any, rpm_now: Sequence[float], age_s: float, state: StaleState, delivered: float) -> None:
+        """The vehicle's columns, the reference of this step's sample, and the controller's columns of the
+        sample the command in effect answered (NaN before the first)."""
+        ref_k = self.ref_k
+        ctrl = self.answered.get(self.core.cmd_sample, self.nan_ctrl)
+        self.log.extend([t, *x, *rpm_now, ref_k.roll.angle, ref_k.pitch.angle, ref_k.yaw.angle, *ctrl[3:], age_s,
+                         float(state), delivered])
 
 
 def reference_at(spec: ScenarioSpec, t_s: np.ndarray) -> np.ndarray:
