@@ -20,14 +20,19 @@ from typing import Any
 import numpy as np
 
 from mavlink_bridge.endpoint import Endpoint
+from mavlink_bridge.link import LinkDirection, direction_summary
+from mavlink_bridge.link_spec import DirectionSpec, LinkSpec, link_to_dict
 from sitl.runner import VEHICLE_COLUMNS
 
-__all__ = ["SERVER_COLUMNS", "AGE_COL", "CsvColumns", "Logs", "TlogClock", "send_frames", "quantiles"]
+__all__ = ["SERVER_COLUMNS", "AGE_COL", "UP_TYPE", "CsvColumns", "Logs", "TlogClock", "send_frames", "quantiles",
+           "link_summary", "lateness_stats"]
 
 SERVER_COLUMNS = VEHICLE_COLUMNS + ("cmd_time_s", "cmd_age_s", "stale_state", "delivered") + tuple(
     f"meas_{c}" for c in ("roll", "pitch", "yaw", "p", "q", "r")
 )
 AGE_COL = SERVER_COLUMNS.index("cmd_age_s")
+UP_TYPE = "SET_ACTUATOR_CONTROL_TARGET"  # the one message type the up direction carries
+_DOWN_TYPE = "ATTITUDE"  # the message type whose fate is the ``delivered`` column
 _DATAGRAM_MAX_BYTES = 65000  # frames due at one step go out in one datagram below this size (UDP: 65507)
 
 
@@ -177,3 +182,58 @@ def quantiles(values: np.ndarray) -> dict[str, Any]:
     med, p95 = np.percentile(values, (50, 95))
     return {"n": int(values.size), "mean": float(values.mean()), "median": float(med), "p95": float(p95),
             "max": float(values.max())}
+
+
+def link_summary(link: LinkSpec, mode: str, down: LinkDirection | None, up: LinkDirection | None,
+                 seeds: tuple[int, int], unsolicited: int | None, ideal_counts: tuple[int, int],
+                 final: bool) -> dict[str, Any]:
+    """The scenario's link per direction: ``configured`` (the DirectionSpec as data) next to
+    ``observed`` for the message type that carries the loop (ATTITUDE down, SET_ACTUATOR_CONTROL_TARGET
+    up: counts, loss rate, longest and mean loss run, delay median/p95/p99/max/mean; computed in the
+    final summary only, None while running and when the link is not emulated), plus ``all_types``,
+    the direction's counters for every message type. ``seeds``: (up, down); ``unsolicited``: emulated
+    lockstep's commands that reached the socket while none was awaited (0 unless a lockstep timeout
+    happened; otherwise the run would not be reproducible from its seed), else None; ``ideal_counts``:
+    the messages an ideal link in sim time carried (steps down, commands up)."""
+    out: dict[str, Any] = {
+        "mode": mode,
+        "emulated": down is not None,
+        "ideal": link.is_ideal,
+        "preset": link.preset,
+        "seeds": {"up": seeds[0], "down": seeds[1]},
+        "unsolicited_answers": unsolicited,
+    }
+    if mode == "none" and not link.is_ideal:
+        out["note"] = ("realtime: the flight model does not emulate the link; run aismc-sitl relay between the "
+                       "two processes (the launcher does)")
+    for name, spec, direction, msg_type, n in (("down", link.down, down, _DOWN_TYPE, ideal_counts[0]),
+                                               ("up", link.up, up, UP_TYPE, ideal_counts[1])):
+        entry: dict[str, Any] = {"msg_type": msg_type, "configured": link_to_dict(spec),  # type: ignore[arg-type]  # any of its dataclasses as data
+                                 "observed": None}
+        if final and mode == "sim_time":
+            entry["observed"] = _observed(spec, direction, msg_type, n)
+            if direction is not None:
+                entry["all_types"] = direction.stats
+        out[name] = entry
+    return out
+
+
+def _observed(spec: DirectionSpec, direction: LinkDirection | None, msg_type: str, n: int) -> dict[str, Any]:
+    if direction is not None:
+        return direction_summary(direction, spec, msg_type)["observed"]
+    # Ideal link in sim time: every message delivered once, at the sim time it was offered.
+    obs: dict[str, Any] = {key: 0 for key in ("offered", "delivered", "lost_random", "lost_burst", "lost_outage",
+                                              "dropped_queue", "duplicated", "reordered", "lost", "in_flight")}
+    obs.update(offered=n, delivered=n, loss_rate=0.0 if n else None, longest_burst=0, mean_burst=None,
+               delay_s=dict.fromkeys(("median", "p95", "p99", "max", "mean"), 0.0) if n else None)
+    return obs
+
+
+def lateness_stats(lateness_s: array, overruns: int) -> dict[str, Any]:
+    """Release lateness of the realtime steps (wall time after their due time), s."""
+    late = np.array(lateness_s)
+    stats: dict[str, Any] = {"overruns": overruns}
+    if late.size:
+        stats.update(lateness_p50_s=float(np.percentile(late, 50)), lateness_p99_s=float(np.percentile(late, 99)),
+                     lateness_max_s=float(late.max()))
+    return stats

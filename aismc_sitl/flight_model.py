@@ -4,9 +4,9 @@ Contract: ``serve(spec, options)`` publishes the measured attitude every step (H
 ATTITUDE_QUATERNION, SYSTEM_TIME, SYS_STATUS; MAVLink 2, common dialect, conversions in
 :mod:`mavlink_bridge.wire`) and applies the SET_ACTUATOR_CONTROL_TARGET rotor commands of its commander
 until the scenario's duration has been simulated, answering the microservices clients ask for
-(:mod:`mavlink_bridge.services`). The step semantics are :mod:`sitl.core`'s, the same as the
-in-process loop's (:func:`sitl.runner.run_linked`); clocks ``lockstep``, ``realtime`` and ``freerun``
-pace it. ``aismc-sitl sim`` is its command line (:mod:`aismc_sitl.flight_model_cli`).
+(:mod:`aismc_sitl.vehicle_services`). The step is :class:`sitl.step_core.StepCore`, the same as the
+in-process loop's (:func:`sitl.runner.run_linked`), with this server as its command source and a clock
+of :mod:`aismc_sitl.sim_clocks` (``lockstep``, ``realtime``, ``freerun``) pacing it. ``aismc-sitl sim`` is its command line (:mod:`aismc_sitl.flight_model_cli`).
 
 The full reference (message fields, step order, clock modes, the link in simulated time, the stale
 policy, files, exit codes) is ``docs/flight-model.md``.
@@ -27,33 +27,28 @@ from typing import Any, Callable
 
 import numpy as np
 
-from mavlink_bridge.commander import CommanderPolicy
-from mavlink_bridge.commands import FixedIntervals
 from mavlink_bridge.endpoint import Endpoint, profile_from_env
-from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
-from mavlink_bridge.link_spec import DirectionSpec, link_to_dict
-from mavlink_bridge.services import ComponentServices
-from mavlink_bridge.vehicle_status import (
-    autopilot_version_message, heartbeat_modes, package_version, sys_status_message,
-)
+from mavlink_bridge.link import LINK_STREAMS, LinkDirection
+from mavlink_bridge.vehicle_status import heartbeat_modes
 import aismc_sitl.exits as exits
-from .flight_logs import AGE_COL, SERVER_COLUMNS, CsvColumns, Logs, TlogClock, quantiles, send_frames
+from .flight_logs import (
+    AGE_COL, SERVER_COLUMNS, UP_TYPE, CsvColumns, Logs, TlogClock, lateness_stats, link_summary, quantiles, send_frames,
+)
 from .signals import StopSignals
+from .sim_clocks import MAX_WAIT_SLICE_S, Freerun, Lockstep, Realtime
+from .vehicle_services import VehicleServices
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
     DEFAULT_ROTOR_GROUP,
-    CommandRejected,
     attitude_fields,
-    controls_to_rpm,
     quaternion_wxyz,
     sample_of,
     sim_time_ms,
-    usec_to_s,
 )
 
-from sitl.live_settings import LiveSettings
 from sitl.runner import ExitStatus, build_plant, build_sensor, derived_seeds
-from sitl.core import STALE_POLICIES, CommandHold, CommandPolicy, StaleState, divergence_message, too_old, within_limits
+from sitl.core import STALE_POLICIES, CommandPolicy, StaleState
+from sitl.step_core import StepCore
 from sitl.spec import CLOCK_MODES, ScenarioSpec
 
 __all__ = [
@@ -80,8 +75,6 @@ REFUSAL_REASONS = ("not_allowed", "wrong_target", "wrong_group", "non_finite", "
 # ``sim_time``: emulated in simulated time (lockstep, freerun; an ideal link is a zero-cost pass-through);
 # ``none``: not emulated (realtime: the wall-time relay between the processes does it, or nothing does).
 LINK_MODES = ("sim_time", "none")
-_UP_TYPE = "SET_ACTUATOR_CONTROL_TARGET"  # the one message type the up direction carries
-_DOWN_TYPE = "ATTITUDE"  # the message type whose fate is the ``delivered`` column
 # time_boot_ms has a 1 ms resolution: above 1 kHz two samples could carry the same time stamp, and a
 # command's time_usec could no longer say which one it answers.
 MAX_ATTITUDE_RATE_HZ = 1000.0
@@ -106,7 +99,6 @@ _FLUSH_INTERVAL_S = 0.02
 _SUMMARY_INTERVAL_S = 1.0  # ... and between the running summary's rewrites, tlog flushes and progress calls
 _LINK_RECORD_FOLD = 1 << 14  # emulated link: at a flush, fold a direction's per-message record this long
 _HEARTBEAT_INTERVAL_S = 1.0
-_MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 
 
 class ServerError(RuntimeError):
@@ -239,21 +231,15 @@ class _Server:
             options.url, options.system_id, options.component_id, self.logs.tlog_path, self.tlog_clock,
             bookkeeping=False, signing_key=options.signing_key,
         )
-        # issue 13: who commands (mavlink_bridge.commander), the settings a GCS may change (sitl.live_settings),
-        # and the client services: parameters, commands, routing behind a router (mavlink_bridge.services).
-        self.commander = CommanderPolicy(options.allow)
-        self.live = LiveSettings(options.stale_policy, options.stale_timeout_s, options.max_command_age_s,
-                                 options.hover_decay_s, self.rate_hz, options.lockstep_timeout_s)
-        # message ids: AUTOPILOT_VERSION 148, SYS_STATUS 1 (on request); ATTITUDE 30 and ATTITUDE_QUATERNION 31
-        # every step, HEARTBEAT 0, SYS_STATUS 1, SYSTEM_TIME 2 at 1 Hz: the only intervals SET_MESSAGE_INTERVAL may ask
-        self.services = ComponentServices(
-            options.system_id, options.component_id, self.live.params(), route=True, mission=True,
-            messages={148: lambda: autopilot_version_message(package_version()), 1: self._sys_status},
-            set_interval=FixedIntervals({30: 1e6 / self.rate_hz, 31: 1e6 / self.rate_hz, 0: 1e6, 1: 1e6, 2: 1e6}),
+        # issue 13: who commands, the settings a GCS may change, the client services (aismc_sitl.vehicle_services)
+        self.vs = VehicleServices(
+            self.endpoint, self.logs, options.system_id, options.component_id, self.rate_hz, options.policy,
+            options.lockstep_timeout_s, options.allow,
+            lambda: (self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values())),
         )
+        self.commander, self.live = self.vs.commander, self.vs.live
         self._src = (0, 0)  # the sender of the command being validated
         self._motors_fresh = False  # a fresh command is in effect (SYS_STATUS motor-output health)
-        self.answer_sample = -1  # newest sample a commander's command answered (accepted or not): lockstep resume
         # The logged rows not yet written to vehicle.csv (every row without out_dir), and the finite cmd_age_s
         # of those written, in step order (8 bytes a step instead of a whole row of 24 floats).
         self.rows = array("d")
@@ -277,28 +263,23 @@ class _Server:
         self.peer_heartbeats = 0
         self.other_messages: dict[str, int] = {}
         self.cmd_received = 0
-        self.cmd_accepted = 0
-        self.cmd_applied = 0
         self.refused = dict.fromkeys(REFUSAL_REASONS, 0)
-        self.cmd_rpm: tuple[float, float, float, float] | None = None
-        self.cmd_time_s = math.nan  # time_usec / 1e6 of the newest accepted command
-        self.cmd_sample_t = math.nan  # exact sim time of the sample it answers (= cmd_time_s if not ours)
-        self.cmd_sample = -1  # sample index the newest accepted command answers (-1: not one of ours)
-        self.cmd_new = False  # an accepted command arrived since the last step chose its rotor speeds
         self.matched = False  # lockstep: the command answering ``self.want_usec`` has arrived
+        self.want = -1  # the ms of the sample the peer was sent this step, to be answered (-1: none)
         self.want_usec = -1
-        self.step_k = 0
+        # The step itself, with the command's validation and the stale policy (sitl.step_core).
+        self.core = StepCore(self.plant, self.sensor, options.policy, self.rate_hz, self.n_steps,
+                             spec.divergence_limit_rad, self.hover_rpm, self.rpm_lo, self.rpm_hi, self.down, self.up)
+        self.hold = self.core.hold  # the stale policy
         # Outcome.
         self.status = ExitStatus.COMPLETED
         self.message = ""
         self.signal: int | None = None
-        self.hold = CommandHold(options.policy, self.rate_hz, self.hover_rpm, self.rpm_lo)  # the stale policy
         self.lockstep_timeouts = 0
         self.lockstep_resumes = 0
         self.free_steps = 0
         self.overruns = 0
         self.lateness_s = array("d")  # realtime: how late each step after the first was released, s
-        self.steps_done = 0
         self.wall_start = 0.0
         self.cpu_start = 0.0
         self.progress: Callable[[float, int], None] | None = None
@@ -307,6 +288,14 @@ class _Server:
         self.loop_cpu_s: float | None = None  # this process's CPU time in it
         self.epoch_s = 0.0
         self._hb_wall_next = 0.0
+
+    @property
+    def steps_done(self) -> int:
+        return self.core.steps_done
+
+    @property
+    def step_k(self) -> int:
+        return self.core.k
 
     # -- messages -----------------------------------------------------------------------------------
     def _handle(self, msgs: list[Any]) -> None:
@@ -326,13 +315,12 @@ class _Server:
                 # issue 13: a GCS never becomes the commander by being heard first (mavlink_bridge.commander);
                 # ``peer`` is the commander once heard, else the first peer
                 src = (m.get_srcSystem(), m.get_srcComponent())
-                self.services.heard(*src, m.type)
-                if self.commander.heard(*src, m.type) or self.peer is None:
+                if self.vs.heard(*src, m.type) or self.peer is None:
                     self.peer = {"system": src[0], "component": src[1], "type": m.type}
             else:
                 name = m.get_type()
                 self.other_messages[name] = self.other_messages.get(name, 0) + 1
-                self._serve_client(m)  # issue 13: parameters, commands, routing (mavlink_bridge.services)
+                self.vs.serve(m)  # issue 13: parameters, commands, routing (aismc_sitl.vehicle_services)
 
     def _accept_command(self, m: Any, current: bool) -> None:
         """Validate a SET_ACTUATOR_CONTROL_TARGET as it reaches the vehicle; if valid it becomes the newest
@@ -351,28 +339,11 @@ class _Server:
         if m.group_mlx != self.rotor_group:
             self._refuse("wrong_group", f"group_mlx {m.group_mlx}")
             return
-        try:
-            rpm = controls_to_rpm(m.controls, self.rpm_lo, self.rpm_hi)
-        except CommandRejected as exc:
-            self._refuse(exc.reason, str(exc))
-            return
-        usec = m.time_usec
-        j = self.step_k if current else self._sample_of(usec)
-        if j > self.answer_sample:
-            self.answer_sample = j  # issue 13: the commander is answering again, even if too old (lockstep resume)
-        sample_t = j * self.period_s if j >= 0 else usec_to_s(usec)
-        if not current and too_old(self.step_k * self.period_s, sample_t, self.live.max_command_age_s):
-            self._refuse("too_old", f"answers the sample of t={sample_t:.6f} s at t={self.step_k * self.period_s:.6f} s "
-                                    f"(max_command_age_s {self.live.max_command_age_s:g})")
-            return
-        self.cmd_accepted += 1
-        self.cmd_rpm = rpm
-        self.cmd_new = True
-        if current:
+        refusal = self.core.accept(m.time_usec, m.controls, current)  # controls, command-age limit
+        if refusal is not None:
+            self._refuse(*refusal)
+        elif current:
             self.matched = True
-        self.cmd_sample = j
-        self.cmd_time_s = usec_to_s(usec)
-        self.cmd_sample_t = sample_t
 
     def _arrive(self, m: Any) -> None:
         """Emulated link: a SET_ACTUATOR_CONTROL_TARGET reached the socket at the current step's sim time.
@@ -396,7 +367,7 @@ class _Server:
                                 {"time_usec": usec, "waiting_for_usec": self.want_usec, "first": True})
         self.rx_new = True
         self.rx_usec = usec  # which sample it answers matters only to a free-running loop, which looks it up
-        self.up.submit(self.step_k * self.period_s, m, _UP_TYPE, len(m.get_msgbuf()))  # type: ignore[union-attr]
+        self.up.submit(self.step_k * self.period_s, m, UP_TYPE, len(m.get_msgbuf()))  # type: ignore[union-attr]
 
     def _sample_of(self, usec: int) -> int:
         """Index of the sample sent so far whose ATTITUDE a ``time_usec`` answers; -1 if none."""
@@ -409,28 +380,6 @@ class _Server:
         line = self.commander.refusal_line(*self._src, reason, detail)  # issue 13: once per source, on stderr
         if line is not None:
             print(f"aismc-sitl sim: {line}", file=sys.stderr, flush=True)
-
-    # -- client services (issue 13; the logic is in mavlink_bridge.services, this only sends) ---------
-    def _serve_client(self, m: Any) -> None:
-        handled = self.services.handle(m)
-        ep = self.endpoint
-        for reply in handled.replies:
-            ep.send(reply)  # not through the emulated link: not part of the loop (like the handshake)
-        if handled.forward:
-            ep.forward(m)
-
-    def _commit_settings(self, t_s: float) -> None:
-        """Apply the parameter sets queued since the last step (at this step boundary: the stale policy of
-        ``self.hold`` and the command-age limit); log each as an event."""
-        replies, changes = self.services.commit()
-        for reply in replies:
-            self.endpoint.send(reply)
-        for c in changes:
-            self.logs.event(t_s, "param_set", c.as_dict())
-        self.hold.set_policy(self.live.policy(), self.rate_hz)
-
-    def _sys_status(self) -> Any:
-        return sys_status_message(self._motors_fresh, self.endpoint.stats.get("bad_data", 0), sum(self.refused.values()))
 
     # -- sending ------------------------------------------------------------------------------------
     def _send(self, msg: Any, t_s: float | None) -> None:
@@ -462,7 +411,7 @@ class _Server:
         self._send(ep.mav.system_time_encode(int(round(unix_s * 1e6)), sim_time_ms(t_s)), t_s)
         # issue 13: SYS_STATUS at 1 Hz of sim time, with SYSTEM_TIME; not through the emulated link (not part
         # of the loop: the link's draws, hence the in-process twin of the run, stay those of the loop's messages)
-        self.endpoint.send(self._sys_status())
+        self.endpoint.send(self.vs.sys_status())
 
     # -- phases -------------------------------------------------------------------------------------
     def _wait_peer(self) -> None:
@@ -485,7 +434,7 @@ class _Server:
                 )
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
-            if ep.wait(min(deadline, self._hb_wall_next, now + _MAX_WAIT_SLICE_S) - now):  # a signal: soon
+            if ep.wait(min(deadline, self._hb_wall_next, now + MAX_WAIT_SLICE_S) - now):  # a signal: soon
                 self._handle(ep.poll(True))
 
     def run(self, ready: Callable[[dict], None] | None,
@@ -534,7 +483,7 @@ class _Server:
                 status = self.status
                 if status is ExitStatus.COMPLETED and self.signal is not None and self.steps_done < self.n_steps:
                     status = ExitStatus.STOPPED
-                if status is ExitStatus.COMPLETED and self.cmd_accepted == 0:  # issue 13: nobody commanded it
+                if status is ExitStatus.COMPLETED and self.core.accepted == 0:  # issue 13: nobody commanded it
                     status = ExitStatus.UNCOMMANDED
                     self.message = self._uncommanded_message()
                 return self._finish(status)
@@ -560,212 +509,113 @@ class _Server:
             self.logs.event(self.step_k * self.period_s, "signal", signal.Signals(signum).name)
 
     def _loop(self) -> None:
-        """The per-step loop. Everything per step is local; bookkeeping lives in rare branches."""
+        """The step loop: :class:`sitl.step_core.StepCore` with this server as its command source (the
+        publish, deliver, arrived and row methods below) and the clock mode's strategy (:mod:`.sim_clocks`)."""
         o = self.o
         ep = self.endpoint
         mav = ep.mav
-        send_many = ep.send_many
-        poll = ep.poll
-        wait = ep.wait
-        handle = self._handle
-        logs = self.logs
-        plant = self.plant
-        measure = self.sensor.measure
-        advance = plant.advance
-        rows_extend = self.rows.extend
-        monotonic = time.monotonic
-        cpu_yield = getattr(os, "sched_yield", lambda: None)
-        period = self.period_s
-        n_steps = self.n_steps
-        limit = self.spec.divergence_limit_rad
-        clock = self.clock
-        lockstep = clock == "lockstep"
-        realtime = clock == "realtime"
-        pace = period / o.speedup
-        timeout_s = o.lockstep_timeout_s
-        hold = self.hold
-        select = hold.select
-        steps_per_s = max(1, int(round(self.rate_hz)))
+        realtime = self.clock == "realtime"
         tclock = self.tlog_clock
         tclock.wall = realtime
-        lateness_append = self.lateness_s.append
         # Messages sent every step: built once, fields rewritten per step (pack() reads the attributes).
-        att = mav.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        quat = mav.attitude_quaternion_encode(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
-        sample = [att, quat]  # ATTITUDE first: a reader that acts on it has the quaternion already
-        down = self.down  # None: no link emulation (ideal link, or realtime)
-        link = down is not None
-        if link:
-            frame = ep.frame
-            submit = down.submit
-            up_pop = self.up.pop_due  # type: ignore[union-attr]
-            accept = self._accept_command
-            att_type, quat_type = att.get_type(), quat.get_type()
-        delivered = 1.0  # this step's ATTITUDE will reach the peer (always, without a link)
-
-        free = False  # lockstep only: True after a timeout, until the peer answers again
-        timeout_k = 0
-
+        self._att = att = mav.attitude_encode(0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._quat = quat = mav.attitude_quaternion_encode(0, 1.0, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
+        self._sample = [att, quat]  # ATTITUDE first: a reader that acts on it has the quaternion already
+        self._types = att.get_type(), quat.get_type()
+        self._steps_per_s = max(1, int(round(self.rate_hz)))
+        self._meas = (0.0,) * 6
+        self._ms = 0
         self.epoch_s = time.time()
         if not realtime:  # issue 13: the start STATUSTEXT is stamped at step 0's time, not 0 (tlog time runs forward)
             tclock.us = int(self.epoch_s * 1e6)
-        self.wall_run_start = t0 = monotonic()
+        self.wall_run_start = t0 = time.monotonic()
         cpu0 = time.process_time()
-        next_flush = t0 + _FLUSH_INTERVAL_S
-        self._statustext(f"aismc-sitl: {self.spec.name[:20]} {clock} {self.rate_hz:g} Hz", 0.0)
-        epoch_s = self.epoch_s
-        x = plant.state  # then the state read for the divergence check of the step before
-        for k in range(n_steps):
-            t = k * period
-            self.step_k = k
-            if self.services.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
-                self._commit_settings(t)
-            if not realtime:
-                tclock.us = int((epoch_s + t) * 1e6)
-            rpm_now = plant.rotor_rpm
-            meas = measure(x)
-            # -- publish sample k
-            ms, roll, pitch, yaw, p, q, r = attitude_fields(t, meas)
-            att.time_boot_ms = ms
-            att.roll, att.pitch, att.yaw, att.rollspeed, att.pitchspeed, att.yawspeed = roll, pitch, yaw, p, q, r
-            quat.time_boot_ms = ms
-            quat.q1, quat.q2, quat.q3, quat.q4 = quaternion_wxyz(roll, pitch, yaw)
-            quat.rollspeed, quat.pitchspeed, quat.yawspeed = p, q, r
-            if not link:
-                want = ms
-                send_many(sample)  # one datagram: the peer wakes once per sample, not once per message
-                if k % steps_per_s == 0:
-                    self._heartbeat(_MAV_STATE_ACTIVE)
-                    self._system_time(t)
-                elif monotonic() >= self._hb_wall_next:
-                    self._heartbeat(_MAV_STATE_ACTIVE)
-            else:
-                # Offer this step's messages to the link at sim time t, release what is due at t in one
-                # datagram; the peer answers the newest ATTITUDE in it if it is newer than every one
-                # delivered before (its rule), so that is the sample to wait for (want = -1: none).
-                abuf = frame(att)
-                qbuf = frame(quat)
-                delivered = 0.0 if submit(t, (abuf, k, ms * 1000), att_type, len(abuf)) is None else 1.0
-                submit(t, (qbuf, -1, -1), quat_type, len(qbuf))  # only the ATTITUDE decides what the peer answers
-                if k % steps_per_s == 0:
-                    self._heartbeat(_MAV_STATE_ACTIVE, t)
-                    self._system_time(t)
-                elif monotonic() >= self._hb_wall_next:
-                    self._heartbeat(_MAV_STATE_ACTIVE)  # wall-time keep-alive: bypasses the link (see docs)
-                want = -1
-                frames = down.pop_due(t)
-                if frames:
-                    newest = self.newest_delivered
-                    bufs = []
-                    for buf, sample, usec in frames:
-                        bufs.append(buf)
-                        if sample > newest:
-                            newest = sample
-                            want = usec // 1000
-                    self.newest_delivered = newest
-                    send_frames(ep, bufs)
-                self.rx_new = False
-            # -- obtain the command answering sample k (the newest delivered sample, with a link)
-            if lockstep:
-                self.want_usec = want * 1000  # == answer_usec(t): the ATTITUDE's ms, echoed in us
-                self.matched = False
-                if free:
-                    cpu_yield()  # a peer pinned to this core gets to answer (else it waits for our time slice)
-                    handle(poll())
-                    if (self.rx_new and self._sample_of(self.rx_usec) >= timeout_k) if link else (
-                            self.answer_sample >= timeout_k):  # issue 13: any commander answer since, even too old
-                        free = False
-                        self.lockstep_resumes += 1
-                        answered = self._sample_of(self.rx_usec) * period if link else self.answer_sample * period
-                        logs.event(t, "lockstep_resumed", {"answered_t_s": answered})
-                    else:
-                        self.free_steps += 1
-                if want < 0:
-                    if not free:
-                        handle(poll())
-                elif not free and not self.matched:
-                    deadline = monotonic() + timeout_s
-                    left = timeout_s
-                    while True:
-                        if wait(left if left < _MAX_WAIT_SLICE_S else _MAX_WAIT_SLICE_S):
-                            handle(poll(True))  # readable: read at once
-                            if self.matched:
-                                break
-                        if self.signal is not None:
-                            break
-                        now = monotonic()
-                        left = deadline - now
-                        if left <= 0.0:
-                            free = True
-                            timeout_k = self._sample_of(self.want_usec)
-                            self.lockstep_timeouts += 1
-                            logs.event(t, "lockstep_timeout", {"sample_t_s": timeout_k * period, "waited_s": timeout_s})
-                            break
-                        if now >= self._hb_wall_next:
-                            self._heartbeat(_MAV_STATE_ACTIVE)
-            else:
-                handle(poll())
-            if link:
-                # Validate and apply, in delivery order, every command the up direction has due. One that
-                # answers this step's own sample (only when the link delayed neither) is ``current``: its
-                # sample is this step's without _sample_of's search; setting ``matched`` is moot by now.
-                for m in up_pop(t):
-                    accept(m, m.time_usec == ms * 1000)
-            # -- choose the rotor speeds (stale policy)
-            if self.cmd_new:
-                self.cmd_new = False
-                hold.arrived(k, self.cmd_rpm)  # type: ignore[arg-type]
-                self.cmd_applied += 1
-            state = hold.state
-            rpm = select(k, t)
-            new_state = hold.state
-            if new_state is not state:
-                self._transition(t, state, new_state, hold.arrival_k)
-            j = self.cmd_sample  # age: a whole number of periods when the command answers one of our samples
-            rows_extend((t, *x, *rpm_now, self.cmd_time_s, (k - j) * period if j >= 0 else t - self.cmd_sample_t,
-                         float(new_state), delivered, roll, pitch, yaw, p, q, r))
-            # -- advance and check
-            advance(period, rpm)
-            self.steps_done = k + 1
-            x = plant.state
-            if not within_limits(*x, limit):
-                self.status = ExitStatus.DIVERGED
-                t_end = (k + 1) * period
-                self.message = divergence_message(t_end, x.roll, x.pitch)
-                logs.event(t_end, "diverged", {"roll": x.roll, "pitch": x.pitch})
-                break
-            now = monotonic()
-            if now >= next_flush:
-                next_flush = now + _FLUSH_INTERVAL_S
-                self._flush(running=True)
-            if self.signal is not None:
-                break
-            # -- realtime: sleep until step k+1 is due, handling messages meanwhile
-            if realtime:
-                release = t0 + (k + 1) * pace
-                while True:
-                    now = monotonic()
-                    left = release - now
-                    if left <= 0.0:
-                        lateness_append(-left)
-                        if -left > pace:
-                            self.overruns += 1
-                        break
-                    if now >= self._hb_wall_next:
-                        self._heartbeat(_MAV_STATE_ACTIVE)
-                    if wait(min(left, _MAX_WAIT_SLICE_S)):
-                        handle(poll(True))
-                    if self.signal is not None:
-                        break
-                if self.signal is not None:
-                    break
-        self.loop_wall_s = monotonic() - t0
+        clock: Freerun
+        if self.clock == "lockstep":
+            clock = Lockstep(self, _FLUSH_INTERVAL_S, o.lockstep_timeout_s)
+        elif realtime:
+            clock = Realtime(self, _FLUSH_INTERVAL_S, t0, self.period_s / o.speedup)
+        else:
+            clock = Freerun(self, _FLUSH_INTERVAL_S)
+        self._statustext(f"aismc-sitl: {self.spec.name[:20]} {self.clock} {self.rate_hz:g} Hz", 0.0)
+        self.core.run(self, clock)
+        self.status, self.message = self.core.status, self.core.message
+        self.loop_wall_s = time.monotonic() - t0
         self.loop_cpu_s = time.process_time() - cpu0
-        self.step_k = self.steps_done
         if not realtime:
-            tclock.us = int((self.epoch_s + self.steps_done * period) * 1e6)
+            tclock.us = int((self.epoch_s + self.steps_done * self.period_s) * 1e6)
 
-    def _transition(self, t: float, old: StaleState, new: StaleState, arrival_k: int) -> None:
+    # -- the command source of the step core ----------------------------------------------------------
+    def publish(self, k: int, t: float, meas: Any) -> float:
+        """Sample ``k``: to the peer at once, or offered to the emulated link's down direction at sim time
+        ``t`` (framed now); 1.0 if its ATTITUDE will reach the socket, 0.0 if the link loses it."""
+        if self.vs.params.pending:  # issue 13: a GCS's parameter sets, applied at this step boundary
+            self.core.set_policy(self.vs.commit(t))
+        realtime = self.clock == "realtime"
+        if not realtime:
+            self.tlog_clock.us = int((self.epoch_s + t) * 1e6)
+        ms, roll, pitch, yaw, p, q, r = attitude_fields(t, meas)
+        self._ms = ms
+        self._meas = (roll, pitch, yaw, p, q, r)
+        att, quat = self._att, self._quat
+        att.time_boot_ms = ms
+        att.roll, att.pitch, att.yaw, att.rollspeed, att.pitchspeed, att.yawspeed = roll, pitch, yaw, p, q, r
+        quat.time_boot_ms = ms
+        quat.q1, quat.q2, quat.q3, quat.q4 = quaternion_wxyz(roll, pitch, yaw)
+        quat.rollspeed, quat.pitchspeed, quat.yawspeed = p, q, r
+        down = self.down
+        if down is None:
+            self.want = ms
+            self.endpoint.send_many(self._sample)  # one datagram: the peer wakes once per sample, not once per message
+            if k % self._steps_per_s == 0:
+                self._heartbeat(_MAV_STATE_ACTIVE)
+                self._system_time(t)
+            elif time.monotonic() >= self._hb_wall_next:
+                self._heartbeat(_MAV_STATE_ACTIVE)
+            return 1.0
+        # Offer this step's messages to the link at sim time t; the core releases what is due (deliver).
+        frame = self.endpoint.frame
+        abuf = frame(att)
+        qbuf = frame(quat)
+        att_type, quat_type = self._types
+        delivered = 0.0 if down.submit(t, (abuf, k, ms * 1000), att_type, len(abuf)) is None else 1.0
+        down.submit(t, (qbuf, -1, -1), quat_type, len(qbuf))  # only the ATTITUDE decides what the peer answers
+        if k % self._steps_per_s == 0:
+            self._heartbeat(_MAV_STATE_ACTIVE, t)
+            self._system_time(t)
+        elif time.monotonic() >= self._hb_wall_next:
+            self._heartbeat(_MAV_STATE_ACTIVE)  # wall-time keep-alive: bypasses the link (see docs)
+        self.want = -1
+        self.rx_new = False
+        return delivered
+
+    def deliver(self, k: int, t: float, due: list[Any]) -> None:
+        """Emulated link: what the down direction has due at ``t``, written in one datagram. The peer answers
+        the newest ATTITUDE in it if it is newer than every one delivered before (its rule), so that is the
+        sample to wait for."""
+        newest = self.newest_delivered
+        bufs = []
+        for buf, sample, usec in due:
+            bufs.append(buf)
+            if sample > newest:
+                newest = sample
+                self.want = usec // 1000
+        self.newest_delivered = newest
+        send_frames(self.endpoint, bufs)
+
+    def arrived(self, m: Any) -> None:
+        """Emulated link: a command the up direction delivers now. One that answers this step's own sample
+        (only when the link delayed neither) is ``current``: its sample is this step's without the search."""
+        self._accept_command(m, m.time_usec == self._ms * 1000)
+
+    def row(self, t: float, x: Any, rpm_now: Any, age_s: float, state: StaleState, delivered: float) -> None:
+        self.rows.extend((t, *x, *rpm_now, self.core.cmd_time_s, age_s, float(state), delivered, *self._meas))
+
+    def diverged(self, t_end: float, x: Any) -> None:
+        self.logs.event(t_end, "diverged", {"roll": x.roll, "pitch": x.pitch})
+
+    def transition(self, t: float, old: StaleState, new: StaleState, arrival_k: int) -> None:
+        """The step core's stale state changed: an event, and SYS_STATUS's motor-output health."""
         self._motors_fresh = new is StaleState.FRESH
         if new is StaleState.FRESH:
             self.logs.event(t, "fresh", {"from": old.name.lower(), "first": old is StaleState.WAITING})
@@ -807,8 +657,8 @@ class _Server:
             "peer_heartbeats": self.peer_heartbeats,
             "commands": {
                 "received": self.cmd_received,
-                "accepted": self.cmd_accepted,
-                "applied": self.cmd_applied,
+                "accepted": self.core.accepted,
+                "applied": self.core.applied,
                 "refused": dict(self.refused),
                 "refused_total": sum(self.refused.values()),
                 "cmd_age_s": age_stats,  # over the steps with a command in effect
@@ -819,7 +669,7 @@ class _Server:
                 "resumes": self.lockstep_resumes,
                 "free_steps": self.free_steps,
             },
-            "realtime": self._lateness_stats(),
+            "realtime": lateness_stats(self.lateness_s, self.overruns),
             "stale_time_s": {s.name.lower(): self.hold.state_steps[s] * self.period_s for s in StaleState},
             "stale_state_codes": {s.name.lower(): int(s) for s in StaleState},
             "link": self._link_summary(status != "running"),
@@ -830,10 +680,7 @@ class _Server:
                 "bad_data_by_reason": bad_by_reason,
                 "errors": errors,
             },
-            "commanders": [{"system": a, "component": b} for a, b in sorted(self.commander.commanders)],
-            "commanders_from": self.commander.source,
-            "heard": {f"{s}:{c}": t for (s, c), t in sorted(self.commander.heard_ids.items())},  # issue 13
-            "clients": self.services.summary(),  # issue 13: parameters, commands, forwarded messages
+            **self.vs.summary(),  # issue 13: commanders, who was heard, the clients' parameters and commands
             "signing": self.endpoint.signing_summary(),
             "signal": signal.Signals(self.signal).name if self.signal is not None else None,
             "wall_time_s": wall,
@@ -847,55 +694,10 @@ class _Server:
         }
 
     def _link_summary(self, final: bool) -> dict[str, Any]:
-        """The scenario's link per direction: ``configured`` (the DirectionSpec as data) next to
-        ``observed`` for the message type that carries the loop (ATTITUDE down, SET_ACTUATOR_CONTROL_TARGET
-        up: counts, loss rate, longest and mean loss run, delay median/p95/p99/max/mean; computed in the
-        final summary only, None while running and when the link is not emulated), plus ``all_types``,
-        the direction's counters for every message type."""
-        link = self.spec.link
-        out: dict[str, Any] = {
-            "mode": self.link_mode,
-            "emulated": self.down is not None,
-            "ideal": link.is_ideal,
-            "preset": link.preset,
-            "seeds": {"up": self.seed_up, "down": self.seed_down},
-            # Emulated lockstep: commands that reached the socket while none was awaited (0 unless a
-            # lockstep timeout happened; otherwise the run would not be reproducible from its seed).
-            "unsolicited_answers": self.unsolicited if self.clock == "lockstep" and self.down is not None else None,
-        }
-        if self.link_mode == "none" and not link.is_ideal:
-            out["note"] = ("realtime: the flight model does not emulate the link; run aismc-sitl relay between the "
-                           "two processes (the launcher does)")
-        for name, spec, direction, msg_type in (("down", link.down, self.down, _DOWN_TYPE),
-                                                ("up", link.up, self.up, _UP_TYPE)):
-            entry: dict[str, Any] = {"msg_type": msg_type, "configured": link_to_dict(spec), "observed": None}
-            if final and self.link_mode == "sim_time":
-                entry["observed"] = self._observed(name, spec, direction, msg_type)
-                if direction is not None:
-                    entry["all_types"] = direction.stats
-            out[name] = entry
-        return out
-
-    def _observed(self, name: str, spec: DirectionSpec, direction: LinkDirection | None,
-                  msg_type: str) -> dict[str, Any]:
-        if direction is not None:
-            return direction_summary(direction, spec, msg_type)["observed"]
-        # Ideal link in sim time: every message delivered once, at the sim time it was offered.
-        n = self.steps_done if name == "down" else self.cmd_received
-        obs: dict[str, Any] = {key: 0 for key in ("offered", "delivered", "lost_random", "lost_burst", "lost_outage",
-                                                  "dropped_queue", "duplicated", "reordered", "lost", "in_flight")}
-        obs.update(offered=n, delivered=n, loss_rate=0.0 if n else None, longest_burst=0, mean_burst=None,
-                   delay_s=dict.fromkeys(("median", "p95", "p99", "max", "mean"), 0.0) if n else None)
-        return obs
-
-    def _lateness_stats(self) -> dict[str, Any]:
-        """Release lateness of the realtime steps (wall time after their due time), s."""
-        late = np.array(self.lateness_s)
-        stats: dict[str, Any] = {"overruns": self.overruns}
-        if late.size:
-            stats.update(lateness_p50_s=float(np.percentile(late, 50)), lateness_p99_s=float(np.percentile(late, 99)),
-                         lateness_max_s=float(late.max()))
-        return stats
+        """The scenario's link as configured and observed (:func:`.flight_logs.link_summary`)."""
+        unsolicited = self.unsolicited if self.clock == "lockstep" and self.down is not None else None
+        return link_summary(self.spec.link, self.link_mode, self.down, self.up, (self.seed_up, self.seed_down),
+                            unsolicited, (self.steps_done, self.cmd_received), final)
 
     def _flush(self, running: bool) -> None:
         self.logs.flush_rows(self.rows, self.ages)

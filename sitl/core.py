@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
-Contract: pure bookkeeping over simulated time, no sockets and no clocks. The flight-model process
-(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:func:`sitl.runner.run_linked`) both decide
+Contract: pure bookkeeping over simulated time, no sockets and no clocks. The step core every transport runs
+(:class:`sitl.step_core.StepCore`: the flight-model process and the in-process loop with a link) decides
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is
