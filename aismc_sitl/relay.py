@@ -225,7 +225,7 @@ def load_link(value: str | os.PathLike[str]) -> LinkSpec:
 
 
 
-def _quantiles(values: Sequence[float]) -> dict[str, float | int | None]:
+def _quantiles(values: Sequence[float]) -> dict[str, Any]:
     """n, mean, median, p95, p99, max of ``values`` (s); None each when empty."""
     n = len(values)
     if n == 0:

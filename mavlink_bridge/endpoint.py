@@ -59,7 +59,6 @@ _HEADER_V2 = struct.Struct("<BBBBBBBHB")
 _HEADER_V2_LEN = 10
 _CRC = struct.Struct("<H")
 _STAMP = struct.Struct(">Q")
-_UNSEEN = object()  # a message id the endpoint has not looked up yet
 
 
 @contextlib.contextmanager
@@ -465,11 +464,13 @@ class Endpoint:
 
     def _parse_fast(self, data: bytes) -> list[Any] | None:
         """The messages of a datagram made only of whole, unsigned MAVLink 2 frames with good CRCs and a
-        codec each; None for anything else (pymavlink's parser then handles the datagram)."""
+        codec each; None for anything else (pymavlink's parser then handles the datagram). Called only when
+        the fast path is on, so the dialect's CRC function is set."""
         out = []
         n = len(data)
         i = 0
         crc16 = self._crc
+        assert crc16 is not None
         codecs = self._codecs
         while i < n:
             if data[i] != _MAGIC_V2 or i + _HEADER_V2_LEN > n or data[i + 2] or data[i + 3]:
@@ -478,8 +479,9 @@ class Endpoint:
             if end > n:
                 return None
             msg_id = data[i + 7] | data[i + 8] << 8 | data[i + 9] << 16
-            codec = codecs.get(msg_id, _UNSEEN)
-            if codec is _UNSEEN:
+            try:
+                codec = codecs[msg_id]
+            except KeyError:  # an id not looked up yet
                 codec = self.codec(msg_id)
             if codec is None:
                 return None
@@ -585,7 +587,7 @@ class Endpoint:
         """
         if self.scheme != "tcp" and self.scheme != "tcpin":
             return self._poll_datagrams(readable, max_datagrams)
-        out = []
+        out: list[Any] = []
         conn = self.conn
         while not self.peer_closed:
             try:

@@ -40,9 +40,10 @@ from .vehicle import VehicleParams
 __all__ = ["Plant", "Fault", "derivative", "fault_state"]
 
 Fault = LossOfEffectiveness | StuckRotor
-_NO_STUCK = (None, None, None, None)
-_FULL_EFFECT = (1.0, 1.0, 1.0, 1.0)
 Effect = tuple[float, float, float, float]
+Stuck = tuple[float | None, ...]  # per rotor: its stuck speed (rpm), or None
+_NO_STUCK: Stuck = (None, None, None, None)
+_FULL_EFFECT: Effect = (1.0, 1.0, 1.0, 1.0)
 _NAN_STATE = (math.nan,) * 6
 _INF = math.inf
 _new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
@@ -83,7 +84,7 @@ def _check_faults(faults: Sequence[Fault]) -> tuple[Fault, ...]:
     return tuple(sorted(checked, key=lambda f: f.t_s))
 
 
-def fault_state(faults: Sequence[Fault], t_s: float) -> tuple[Effect, Effect, tuple[float | None, ...]]:
+def fault_state(faults: Sequence[Fault], t_s: float) -> tuple[Effect, Effect, Stuck]:
     """Per rotor at time ``t_s``: ``(thrust effectiveness, drag effectiveness, stuck speed rpm or None)``.
 
     A fault acts on ``[t_s, end_s)``; a ramped loss acts with the part of it reached by then. Several
@@ -99,8 +100,9 @@ def fault_state(faults: Sequence[Fault], t_s: float) -> tuple[Effect, Effect, tu
         i = fault.rotor - 1
         if isinstance(fault, LossOfEffectiveness):
             k = fault.fraction_at(t_s)
-            b_eff[i] *= 1.0 - k * fault.thrust_loss
-            d_eff[i] *= 1.0 - k * fault.drag_loss
+            thrust_loss, drag_loss = fault.losses
+            b_eff[i] *= 1.0 - k * thrust_loss
+            d_eff[i] *= 1.0 - k * drag_loss
         elif fault.t_s >= latest[i]:
             stuck[i] = float(fault.speed_rpm)
             latest[i] = fault.t_s
@@ -159,11 +161,11 @@ def derivative(
     b_eff, d_eff, stuck = fault_state(faults, t_s) if faults else (_FULL_EFFECT, _FULL_EFFECT, _NO_STUCK)
     tau = vehicle.motor_time_constant_s
     if tau is None:
-        speeds = [cmd[i] if stuck[i] is None else stuck[i] for i in range(4)]
+        speeds = [c if s is None else s for c, s in zip(cmd, stuck)]
         rotor_dot: list[float] = []
     else:
-        speeds = [float(x[6 + i]) if stuck[i] is None else stuck[i] for i in range(4)]
-        rotor_dot = [0.0 if stuck[i] is not None else (cmd[i] - float(x[6 + i])) / tau for i in range(4)]
+        speeds = [float(x[6 + i]) if s is None else s for i, s in enumerate(stuck)]
+        rotor_dot = [0.0 if s is not None else (cmd[i] - float(x[6 + i])) / tau for i, s in enumerate(stuck)]
     mixer = Mixer(
         vehicle.arm_length_m,
         vehicle.thrust_coeff_n_per_rpm2,
@@ -240,6 +242,7 @@ class Plant:
 
     def reset(self, initial: Attitude | None = None) -> None:
         """Back to ``t_s = 0`` at ``initial`` (default level, at rest), rotors at hover speed, no faults yet."""
+        x: tuple[float, ...]
         if initial is None:
             x = (0.0, 0.0, 0.0, 0.0, 0.0, 0.0)
         else:
@@ -325,7 +328,7 @@ class Plant:
                 if stuck is _NO_STUCK:
                     c1, c2, c3, c4 = cmd
                 else:
-                    c1, c2, c3, c4 = (cmd[j] if stuck[j] is None else stuck[j] for j in range(4))
+                    c1, c2, c3, c4 = (c if s is None else s for c, s in zip(cmd, stuck))
                 e1, e2, e3, e4 = b_eff
                 g1, g2, g3, g4 = d_eff
                 if tau is None:

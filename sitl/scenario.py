@@ -531,7 +531,9 @@ def _canonical(keys: list[str | int]) -> str:
 
 def _apply_override(data: dict[str, Any], keys: list[str | int], value: Any, root: Node, source: str) -> None:
     """Set ``value`` at ``keys`` in ``data``, refusing a path the schema does not have."""
-    node, container, path = root, data, ""
+    node: Node = root
+    container: Any = data  # a mapping or a list, as the walk goes down
+    path = ""
     for i, key in enumerate(keys):
         sub = _join(path, key)
         child = node.child(key, container)

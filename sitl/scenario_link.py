@@ -10,7 +10,7 @@ from __future__ import annotations
 import dataclasses
 import difflib
 import functools
-from typing import Any, Callable, Mapping
+from typing import Any, Callable, Mapping, Sequence
 
 
 from mavlink_bridge.link_spec import (
@@ -160,7 +160,7 @@ def _construct(factory: Callable[..., Any], kwargs: dict[str, Any], origins: Map
 
 def _overlay_direction(
     base: DirectionSpec,
-    layers: list[tuple[str, Mapping[str, Any] | None]],
+    layers: Sequence[tuple[str, Mapping[str, Any] | None]],
     path: str,
     ctx: _Context,
     origins: Mapping[str, str] | None = None,

@@ -122,6 +122,12 @@ class LossOfEffectiveness:
         if not (math.isfinite(self.ramp_s) and self.ramp_s >= 0.0):
             raise ValueError(f"ramp_s: expected a finite duration >= 0, got {self.ramp_s!r}")
 
+    @property
+    def losses(self) -> tuple[float, float]:
+        """``(thrust_loss, drag_loss)``, both set (``__post_init__`` fills an absent one with 0)."""
+        assert self.thrust_loss is not None and self.drag_loss is not None
+        return self.thrust_loss, self.drag_loss
+
     def fraction_at(self, t_s: float) -> float:
         """How much of the full loss acts at ``t_s``: 0 before ``t_s``/after ``end_s``, the ramp in between."""
         if t_s < self.t_s or (self.end_s is not None and t_s >= self.end_s):
