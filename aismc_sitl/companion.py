@@ -67,6 +67,7 @@ from typing import Any, Callable, TextIO
 
 from pymavlink import mavutil
 
+from controller.numbers import is_integer, is_real
 from controller.reference import AttitudeCommandFilter
 from controller.stack import ControlStack
 
@@ -158,12 +159,12 @@ class HeartbeatTimeout(CompanionError):
 
 
 def _check_int(name: str, value: object, low: int, high: int) -> None:
-    if isinstance(value, bool) or not isinstance(value, int) or not low <= value <= high:
+    if not is_integer(value, low, high):
         raise ValueError(f"CompanionOptions.{name} must be an integer {low}..{high}, got {value!r}")
 
 
 def _check_positive(name: str, value: object) -> None:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not (math.isfinite(value) and value > 0):
+    if not is_real(value, gt=0.0):
         raise ValueError(f"CompanionOptions.{name} must be a finite number > 0, got {value!r}")
 
 

@@ -61,6 +61,7 @@ from typing import Any, Callable, Mapping, Sequence
 import numpy as np
 from pymavlink import mavutil
 
+from controller.numbers import is_integer, is_real
 from mavlink_bridge.endpoint import Endpoint, EndpointError, warn_if_exposed
 from mavlink_bridge.events import emit
 from mavlink_bridge.link import LINK_STREAMS, LinkDirection, direction_summary
@@ -150,14 +151,14 @@ class RelayOptions:
             value = getattr(self, name)
             if not isinstance(value, str) or not value:
                 raise ValueError(f"RelayOptions.{name} must be a connection string, got {value!r}")
-        if isinstance(self.seed, bool) or not isinstance(self.seed, int) or self.seed < 0:
+        if not is_integer(self.seed, 0):
             raise ValueError(f"RelayOptions.seed must be an integer >= 0, got {self.seed!r}")
         d = self.duration_s
-        if d is not None and (isinstance(d, bool) or not isinstance(d, (int, float)) or not (math.isfinite(d) and d > 0)):
+        if d is not None and not is_real(d, gt=0.0):
             raise ValueError(f"RelayOptions.duration_s must be a finite number > 0 or None, got {d!r}")
         for name in ("system_id", "component_id"):
             value = getattr(self, name)
-            if isinstance(value, bool) or not isinstance(value, int) or not 1 <= value <= 255:
+            if not is_integer(value, 1, 255):
                 raise ValueError(f"RelayOptions.{name} must be an integer 1..255, got {value!r}")
         if self.out_dir is not None and not isinstance(self.out_dir, Path):
             object.__setattr__(self, "out_dir", Path(self.out_dir))

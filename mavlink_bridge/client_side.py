@@ -16,9 +16,9 @@ our replies reach the ground station the same way.
 from __future__ import annotations
 
 import argparse
-import math
 from typing import Any, Callable, Sequence
 
+from controller.numbers import is_real
 from pymavlink.dialects.v20 import common as _ml  # the dialect every Endpoint speaks (MAVLink 2, common)
 from .internals import MODES, InternalsStream
 from .params import Param
@@ -61,8 +61,7 @@ class CompanionClients:
     def check_options(internals: str, rate_hz: float) -> None:
         if internals not in MODES:
             raise ValueError(f"CompanionOptions.internals must be one of {', '.join(MODES)}, got {internals!r}")
-        if isinstance(rate_hz, bool) or not isinstance(rate_hz, (int, float)) or not (
-                math.isfinite(rate_hz) and rate_hz >= 0):
+        if not is_real(rate_hz, ge=0.0):
             raise ValueError(f"CompanionOptions.internals_rate_hz must be a finite number >= 0, got {rate_hz!r}")
 
     @staticmethod

@@ -38,6 +38,7 @@ from typing import Any, Mapping
 
 import yaml
 
+from controller.numbers import is_real
 from controller.reference import SIGNALS
 from controller.registry import CONTROLLER_NAMES, gains_from_mapping
 from controller.types import AXES
@@ -88,7 +89,7 @@ from .spec import (
     StuckRotor,
     UncertaintySpec,
 )
-from .vehicle import VehicleParams, finite_number as _finite, vehicle_from_mapping
+from .vehicle import VehicleParams, vehicle_from_mapping
 
 __all__ = [
     "load_scenario",
@@ -470,7 +471,7 @@ def _controller_spec(
         key = _blame(str(exc), gains)
         if isinstance(exc, OverflowError):  # float(huge int): the message names no gain, the value does
             key = next((k for k, v in gains.items() if not all(
-                _finite(x) for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, int))), key)
+                is_real(x) for x in (v if isinstance(v, tuple) else (v,)) if isinstance(x, int))), key)
             exc = ValueError(f"expected finite numbers, got an integer too large for a float ({exc})")
         if key is not None and key in overrides:
             raise ScenarioError(source, _join(f"{prefix}gains", key), _without_key(str(exc), str(key))) from None

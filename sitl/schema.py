@@ -18,11 +18,12 @@ from typing import Any, Callable, Iterable, Mapping
 
 import yaml
 
+from controller.numbers import is_integer, is_real
 from controller.types import AXES
 from mavlink_bridge.frozen import FrozenDict
 
 from .errors import ScenarioError, clipped
-from .vehicle import VehicleParams, finite_number as _finite
+from .vehicle import VehicleParams
 
 
 # --------------------------------------------------------------------------------------------------
@@ -175,7 +176,7 @@ class Number(Node):
         return f"a number {bounds}" if bounds else "a finite number"
 
     def build(self, value: Any, path: str, ctx: _Context) -> float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not _finite(value):
+        if not is_real(value):
             raise ScenarioError(ctx.source, path, f"expected {self.describe()}, got {_got(value)}")
         if (
             (self.gt is not None and not value > self.gt)
@@ -201,9 +202,7 @@ class Integer(Node):
             want = f"an integer >= {self.ge}"
         else:
             want = "an integer"
-        if isinstance(value, bool) or not isinstance(value, int):
-            raise ScenarioError(ctx.source, path, f"expected {want}, got {_got(value)}")
-        if (self.ge is not None and value < self.ge) or (self.le is not None and value > self.le):
+        if not is_integer(value, self.ge, self.le):
             raise ScenarioError(ctx.source, path, f"expected {want}, got {_got(value)}")
         return int(value)
 

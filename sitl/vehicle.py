@@ -6,9 +6,11 @@ import math
 from dataclasses import dataclass, replace
 from typing import Any, Mapping
 
+from controller.numbers import is_real
+
 from .errors import ScenarioError, clipped
 
-__all__ = ["VehicleParams", "vehicle_from_mapping", "finite_number"]
+__all__ = ["VehicleParams", "vehicle_from_mapping"]
 
 
 @dataclass(frozen=True)
@@ -110,7 +112,7 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
         if value is None and nullable:
             kwargs[field] = None
             continue
-        if isinstance(value, bool) or not isinstance(value, (int, float)) or not finite_number(value):
+        if not is_real(value):
             raise ScenarioError(source, f"{path}.value", f"expected a finite number, got {clipped(value)}")
         if value < 0 or (value == 0 and key not in ("rotor_speed_min",)):
             raise ScenarioError(source, f"{path}.value", f"expected a positive number, got {clipped(value)}")
@@ -123,12 +125,3 @@ def vehicle_from_mapping(data: Any, source: str, prefix: str = "") -> VehiclePar
             source, f"{prefix}rotor_speed_max", f"hover needs {vehicle.hover_rpm:.0f} rpm, outside the rotor speed limits"
         )
     return vehicle
-
-
-def finite_number(value: int | float) -> bool:
-    """``math.isfinite`` that says False for an int too large for a float (an int of 400 digits: isfinite
-    raises OverflowError there). Shared with the scenario loader."""
-    try:
-        return math.isfinite(float(value))
-    except OverflowError:
-        return False
