@@ -24,6 +24,7 @@ from __future__ import annotations
 
 import contextlib
 import errno
+import ipaddress
 import operator
 import os
 import select
@@ -72,7 +73,7 @@ def profile_from_env(role: str) -> Iterator[None]:
     if not folder:
         yield
         return
-    import cProfile
+    import cProfile  # only when a profile is asked for: the profiler stays out of every other run
 
     profiler = cProfile.Profile()
     profiler.enable()
@@ -247,8 +248,6 @@ def parse_url(url: str) -> tuple[str, str, int]:
 
 def is_loopback(host: str) -> bool:
     """``host`` is this machine only (127.0.0.0/8, ::1, localhost)."""
-    import ipaddress
-
     if host == "localhost":
         return True
     try:

@@ -19,6 +19,7 @@ Pure builders (pymavlink message objects from plain values; no sockets, no clock
 
 from __future__ import annotations
 
+import importlib.metadata
 from typing import Any
 
 from pymavlink.dialects.v20 import common as _ml  # the dialect every Endpoint speaks (MAVLink 2, common)
@@ -57,8 +58,6 @@ def autopilot_version_message(version: str, uid: int = 0) -> Any:
 def package_version() -> str:
     """The installed aismc-sitl version ("0.0.0" when run from a source tree without metadata)."""
     try:
-        from importlib.metadata import version
-
-        return version("aismc-sitl")
+        return importlib.metadata.version("aismc-sitl")
     except Exception:  # PackageNotFoundError, or broken metadata
         return "0.0.0"
