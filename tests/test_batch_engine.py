@@ -18,10 +18,11 @@ from sitl.batch import run_batch
 from sitl.batch.plant import seeds_of
 from sitl.batch.sensor import BatchSensor, scalar_noise
 from sitl.runner import resolve_spec, run_inprocess
-from sitl.spec import GustSpec, SensorNoiseSpec, StuckRotor
+from sitl.spec import GustSpec, LossOfEffectiveness, SensorNoiseSpec, StuckRotor
 
 ROOT = Path(__file__).resolve().parents[1]
 S2 = ROOT / "scenarios" / "paper" / "scenario2-disturbance-uncertainty.yaml"
+FORMS = ROOT / "scenarios" / "faults" / "forms-ramp-clear-drag.yaml"
 LOSS = ROOT / "scenarios" / "link" / "bursts-gilbert.yaml"
 
 
@@ -74,6 +75,48 @@ def test_gusts_a_stuck_rotor_and_rotor_lag_follow_the_scalar_plant() -> None:
         s = batch.series_of(i)
         for col in ("roll", "pitch", "yaw", "w1", "w3"):
             np.testing.assert_allclose(s[col], ref.data[col], rtol=1e-12, atol=1e-9, err_msg=col)
+
+
+def _fault_form_specs() -> list:
+    """Each fault form alone and together, several on one rotor, a stuck rotor that frees again."""
+    base = dataclasses.replace(resolve_spec(FORMS, "aismc:robust", None, None), duration_s=12.0)
+    forms = {
+        "shipped": base.faults,
+        "thrust apart": (LossOfEffectiveness(rotor=2, t_s=2.0, thrust_loss=0.4),),
+        "drag apart": (LossOfEffectiveness(rotor=4, t_s=2.0, drag_loss=0.7),),
+        "ramp": (LossOfEffectiveness(rotor=1, t_s=2.03, loss=0.5, ramp_s=1.337),),
+        "clears": (LossOfEffectiveness(rotor=3, t_s=2.0, loss=0.6, end_s=6.005),),
+        "ramp that clears mid-ramp": (LossOfEffectiveness(rotor=2, t_s=3.0, thrust_loss=0.5, drag_loss=0.2,
+                                                          ramp_s=4.0, end_s=5.0),),
+        "two on one rotor": (LossOfEffectiveness(rotor=1, t_s=2.0, thrust_loss=0.3, ramp_s=1.0, end_s=9.0),
+                             LossOfEffectiveness(rotor=1, t_s=4.0, drag_loss=0.5, ramp_s=2.0)),
+        "stuck that frees": (StuckRotor(rotor=2, t_s=3.0, speed_rpm=4200.0, end_s=5.5),
+                             LossOfEffectiveness(rotor=2, t_s=4.0, loss=0.3, end_s=8.0)),
+    }
+    # the shipped checks are anchored at the shipped faults; the default verdict is kept
+    base = dataclasses.replace(base, criteria=dataclasses.replace(base.criteria, checks=()))
+    return [dataclasses.replace(base, name=name, faults=faults) for name, faults in forms.items()]
+
+
+@pytest.mark.parametrize("lag", [None, 0.02], ids=["no lag", "rotor lag"])
+def test_every_fault_form_follows_the_scalar_plant(lag: float | None) -> None:
+    """Thrust and drag losses apart, a gradual onset, a fault that clears (also mid-ramp), several faults on
+    one rotor, a stuck rotor that frees: one batch, each vehicle's series equal to its in-process run."""
+    specs = _fault_form_specs()
+    if lag is not None:
+        specs = [dataclasses.replace(s, vehicle=dataclasses.replace(s.vehicle, motor_time_constant_s=lag))
+                 for s in specs]
+    batch = run_batch(specs, series=True)
+    for i, spec in enumerate(specs):
+        ref = run_inprocess(spec)
+        s = batch.series_of(i)
+        assert len(s["roll"]) == len(ref.data["roll"]), spec.name
+        for col in ("roll", "pitch", "yaw", "p", "q", "r", "w1", "w2", "w3", "w4", "u_roll", "u_yaw"):
+            np.testing.assert_allclose(s[col], ref.data[col], rtol=1e-12, atol=1e-9, err_msg=f"{spec.name} {col}")
+        got, want = batch.summary_of(i)["axes"], ref.summary["axes"]
+        for axis in want:
+            for key in ("rms_u", "rms_error", "max_abs_error"):
+                assert got[axis][key] == pytest.approx(want[axis][key], rel=1e-9, abs=1e-12), (spec.name, axis, key)
 
 
 def test_sensor_noise_is_the_counter_generators_and_its_scalar_form_replays_it() -> None:

@@ -169,11 +169,14 @@ def test_linked_vehicles_get_the_scalars_verdict(counter_linked) -> None:  # noq
         _same(batch.verdicts[i], counter_linked(spec).summary, names[i])
 
 
-def test_fault_forms_the_batched_plant_lacks_are_errors_naming_the_field() -> None:
-    """faults/forms-ramp-clear-drag (gradual onset, a fault that clears, drag loss apart): the scalar engine's."""
-    spec = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", "pid", None, None)
-    with pytest.raises(ValueError, match=r"faults\[0\]\.(ramp_s|end_s|thrust_loss).*scalar engine"):
-        run_batch([spec])
+@pytest.mark.parametrize("controller", ["aismc:paper", "aismc:robust", "pid"])
+def test_the_fault_forms_get_the_single_runs_verdict(controller: str) -> None:
+    """faults/forms-ramp-clear-drag (gradual onset, a fault that clears, a drag loss apart), windows anchored
+    at a fault's end: the batch's verdict is the scalar run's."""
+    spec = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", controller, None, None)
+    moved = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", controller, None,
+                         {"faults[0].end_s": 13.0, "faults[0].ramp_s": 4.0, "faults[1].drag_loss": 0.9})
+    _check([spec, moved], f"forms {controller}")
 
 
 def test_an_estimate_check_with_a_link_is_an_error_naming_the_criterion() -> None:

@@ -5,7 +5,8 @@ parameters: the vehicle scaled by the scenario's uncertainty, its faults, its di
 drawn by :class:`~sitl.disturbances.DisturbanceModel` from the same seed). ``advance(duration_s,
 rotor_cmd_rpm)`` integrates every vehicle over ``duration_s`` with its four commands ``(4, N)`` rpm held,
 in the same equal RK4 sub-steps as :meth:`sitl.plant.Plant.advance`, in the same arithmetic order
-(faults evaluated at each sub-step start; rotor lag solved exactly at the RK4 stage times; the
+(faults evaluated at each sub-step start, every form of :func:`sitl.plant.fault_state`: thrust and drag
+losses apart, a gradual onset ``ramp_s``, a fault that clears at ``end_s``, stuck rotors; rotor lag solved exactly at the RK4 stage times; the
 disturbance at the start, middle and end of each sub-step). ``x`` is ``(6, N)``: roll, pitch, yaw
 (unwrapped), p, q, r in rad and rad/s. A vehicle whose integration breaks down gets a non-finite state,
 as the scalar plant's NaN: the engine calls that divergence.
@@ -17,6 +18,7 @@ from __future__ import annotations
 
 import functools
 import math
+from bisect import bisect_right
 from typing import Sequence
 
 import numpy as np
@@ -160,59 +162,98 @@ class BatchPlant:
         self.t_s = 0.0  # accumulated as the scalar plant does (t + duration per advance), not k * T
 
     def _faults(self, specs: Sequence[ScenarioSpec]) -> None:
-        """Faults as padded slots sorted by start time per vehicle (the scalar plant's order)."""
+        """Faults as padded slots sorted by start time per vehicle (the scalar plant's order), with the times at
+        which any vehicle's fault state jumps and the intervals in which one ramps (:func:`sitl.plant.fault_state`
+        is constant between those, so it is recomputed only there)."""
         faults = [sorted(s.faults, key=lambda f: f.t_s) for s in specs]
         m = max((len(f) for f in faults), default=0)
         n = len(specs)
         self.n_faults = m
         self.f_t = np.full((m, n), np.inf)
+        self.f_end = np.full((m, n), np.inf)  # end_s; +inf: to the end of the run
+        self.f_ramp = np.zeros((m, n))  # ramp_s of a LossOfEffectiveness
         self.f_rotor = np.zeros((m, n), dtype=np.int64)
-        self.f_loss = np.zeros((m, n))  # LossOfEffectiveness: the factor 1 - loss
+        self.f_b_loss = np.zeros((m, n))  # LossOfEffectiveness: thrust_loss
+        self.f_d_loss = np.zeros((m, n))  # LossOfEffectiveness: drag_loss
         self.f_stuck = np.zeros((m, n), dtype=bool)
         self.f_speed = np.zeros((m, n))
+        times: set[float] = set()
+        ramps: set[tuple[float, float]] = set()
         for i, fs in enumerate(faults):
             for j, f in enumerate(fs):
                 if isinstance(f, LossOfEffectiveness):
-                    _check_fault_form(f, j)
-                    self.f_loss[j, i] = 1.0 - f.thrust_loss
+                    self.f_b_loss[j, i] = f.thrust_loss
+                    self.f_d_loss[j, i] = f.drag_loss
+                    self.f_ramp[j, i] = f.ramp_s
+                    if f.ramp_s > 0.0:
+                        ramps.add((f.t_s, f.t_s + f.ramp_s))
+                        times.add(f.t_s + f.ramp_s)
                 elif isinstance(f, StuckRotor):
                     self.f_stuck[j, i] = True
                     self.f_speed[j, i] = float(f.speed_rpm)
                 else:
                     raise TypeError(f"faults[{j}]: expected LossOfEffectiveness or StuckRotor, got {type(f).__name__}")
                 self.f_t[j, i] = f.t_s
+                times.add(f.t_s)
+                if f.end_s is not None:
+                    self.f_end[j, i] = f.end_s
+                    times.add(f.end_s)
                 self.f_rotor[j, i] = f.rotor - 1
+        self._fault_times = tuple(sorted(times))
+        self._ramps = tuple(sorted(ramps))
+        self._fault_idx = 0  # fault state changes passed at the cached state (none: no fault yet)
+        self._cached: tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None] = (None, None, None)
 
-    def _fault_state(self, t_s: float) -> tuple[np.ndarray | None, np.ndarray | None]:
-        """Per-rotor effectiveness ``(4, N)`` and stuck speed (NaN = not stuck) at ``t_s`` (None: no fault yet)."""
+    def _fault_state(self, t_s: float) -> tuple[np.ndarray | None, np.ndarray | None, np.ndarray | None]:
+        """Per rotor ``(4, N)`` at ``t_s``: thrust effectiveness, drag effectiveness and stuck speed (NaN = not
+        stuck), each None where it is whole (free) for every vehicle; :func:`sitl.plant.fault_state` on arrays."""
         if self.n_faults == 0:
-            return None, None
-        started = self.f_t <= t_s
-        if not started.any():
-            return None, None
-        eff = np.ones((4, self.n))
+            return self._cached
+        idx = bisect_right(self._fault_times, t_s)
+        if idx == self._fault_idx and not any(t0 <= t_s < t1 for t0, t1 in self._ramps):
+            return self._cached
+        self._fault_idx = idx
+        on = (self.f_t <= t_s) & (t_s < self.f_end)
+        if not on.any():
+            self._cached = (None, None, None)
+            return self._cached
+        b_eff = np.ones((4, self.n))
+        d_eff = np.ones((4, self.n))
         stuck = np.full((4, self.n), np.nan)
+        with np.errstate(all="ignore"):  # fraction_at: (t - t_s) / ramp_s inside the ramp, else 1
+            frac = np.where((self.f_ramp > 0.0) & (t_s < self.f_t + self.f_ramp),
+                            (t_s - self.f_t) / self.f_ramp, 1.0)
         for j in range(self.n_faults):
-            on = started[j]
-            if not on.any():
+            if not on[j].any():
                 continue
             for r in range(4):
-                here = on & (self.f_rotor[j] == r)
+                here = on[j] & (self.f_rotor[j] == r)
                 if not here.any():
                     continue
                 loe = here & ~self.f_stuck[j]
-                eff[r] = np.where(loe, eff[r] * self.f_loss[j], eff[r])
-                st = here & self.f_stuck[j]
-                stuck[r] = np.where(st, self.f_speed[j], stuck[r])
-        return eff, (stuck if not np.isnan(stuck).all() else None)
+                b_eff[r] = np.where(loe, b_eff[r] * (1.0 - frac[j] * self.f_b_loss[j]), b_eff[r])
+                d_eff[r] = np.where(loe, d_eff[r] * (1.0 - frac[j] * self.f_d_loss[j]), d_eff[r])
+                stuck[r] = np.where(here & self.f_stuck[j], self.f_speed[j], stuck[r])
+        self._cached = (None if (b_eff == 1.0).all() else b_eff, None if (d_eff == 1.0).all() else d_eff,
+                        None if np.isnan(stuck).all() else stuck)
+        return self._cached
 
-    def _rotor_torque(self, eff: np.ndarray | None, w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        if eff is None:
-            q1, q2, q3, q4 = w[0] * w[0], w[1] * w[1], w[2] * w[2], w[3] * w[3]
-        else:
-            q1, q2, q3, q4 = eff[0] * w[0] * w[0], eff[1] * w[1] * w[1], eff[2] * w[2] * w[2], eff[3] * w[3] * w[3]
+    def _rotor_torque(self, b_eff: np.ndarray | None, d_eff: np.ndarray | None,
+                      w: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """Eq. (2) of the speeds ``w`` ``(4, N)`` rpm: thrust (roll, pitch) from ``b_eff * w^2``, drag (yaw) from
+        ``d_eff * w^2``, in the scalar plant's order of operations."""
+        q1, q2, q3, q4 = w[0] * w[0], w[1] * w[1], w[2] * w[2], w[3] * w[3]
         s, d = self.s, self.d
-        return s * (q2 + q3 - q1 - q4), s * (q1 + q3 - q2 - q4), d * (q3 + q4 - q1 - q2)
+        if b_eff is None:
+            ur, up = s * (q2 + q3 - q1 - q4), s * (q1 + q3 - q2 - q4)
+        else:
+            t1, t2, t3, t4 = b_eff[0] * q1, b_eff[1] * q2, b_eff[2] * q3, b_eff[3] * q4
+            ur, up = s * (t2 + t3 - t1 - t4), s * (t1 + t3 - t2 - t4)
+        if d_eff is None:
+            uy = d * (q3 + q4 - q1 - q2)
+        else:
+            uy = d * (d_eff[2] * q3 + d_eff[3] * q4 - d_eff[0] * q1 - d_eff[1] * q2)
+        return ur, up, uy
 
     def advance(self, duration_s: float, rotor_cmd_rpm: np.ndarray) -> None:
         """Integrate from :attr:`t_s` over ``duration_s`` (s) with ``rotor_cmd_rpm`` ``(4, N)`` held."""
@@ -228,10 +269,10 @@ class BatchPlant:
         with np.errstate(all="ignore"):
             for i in range(n_sub):
                 t = t_s + i * h
-                eff, stuck = self._fault_state(t)
+                b_eff, d_eff, stuck = self._fault_state(t)
                 c = cmd if stuck is None else np.where(np.isnan(stuck), cmd, stuck)
                 if not self.lag:
-                    u = self._rotor_torque(eff, c)
+                    u = self._rotor_torque(b_eff, d_eff, c)
                     d0 = dist.torque(t)
                     if d0 is None:
                         u0 = um = u1 = u
@@ -249,9 +290,9 @@ class BatchPlant:
                     decay_mid = np.exp(-0.5 * h / self.tau)
                     wm = c + (w - c) * decay_mid
                     w1 = c + (w - c) * decay_end
-                    u0 = self._rotor_torque(eff, w)
-                    um = self._rotor_torque(eff, wm)
-                    u1 = self._rotor_torque(eff, w1)
+                    u0 = self._rotor_torque(b_eff, d_eff, w)
+                    um = self._rotor_torque(b_eff, d_eff, wm)
+                    u1 = self._rotor_torque(b_eff, d_eff, w1)
                     d0 = dist.torque(t)
                     if d0 is not None:
                         dm = dist.torque(t + 0.5 * h)
@@ -335,13 +376,3 @@ class BatchPlant:
             r + h6 * (f1 + 2.0 * (f2 + f3) + f4),
         ))
 
-
-def _check_fault_form(f: LossOfEffectiveness, j: int) -> None:
-    """ValueError naming the field of a fault form the batched plant does not model (never ignored)."""
-    where = "the batched plant models a loss of thrust and drag alike from t_s to the end; use the scalar engine (aismc-sitl run)"
-    if f.thrust_loss != f.drag_loss:
-        raise ValueError(f"faults[{j}].thrust_loss / drag_loss: a thrust loss apart from the drag loss is not supported: {where}")
-    if f.ramp_s:
-        raise ValueError(f"faults[{j}].ramp_s: a gradual onset is not supported: {where}")
-    if f.end_s is not None:
-        raise ValueError(f"faults[{j}].end_s: a fault that clears is not supported: {where}")
