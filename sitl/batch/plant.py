@@ -6,8 +6,8 @@ drawn by :class:`~sitl.disturbances.DisturbanceModel` from the same seed). ``adv
 rotor_cmd_rpm)`` integrates every vehicle over ``duration_s`` with its four commands ``(4, N)`` rpm held,
 in the same equal RK4 sub-steps as :meth:`sitl.plant.Plant.advance`, in the same arithmetic order
 (faults evaluated at each sub-step start, every form of :func:`sitl.plant.fault_state`: thrust and drag
-losses apart, a gradual onset ``ramp_s``, a fault that clears at ``end_s``, stuck rotors; rotor lag solved exactly at the RK4 stage times; the
-disturbance at the start, middle and end of each sub-step). ``x`` is ``(6, N)``: roll, pitch, yaw
+losses apart, a gradual onset ``ramp_s``, a fault that clears at ``end_s``, stuck rotors; rotor lag solved
+exactly at the RK4 stage times; the disturbance at the start, middle and end of each sub-step). ``x`` is ``(6, N)``: roll, pitch, yaw
 (unwrapped), p, q, r in rad and rad/s. A vehicle whose integration breaks down gets a non-finite state,
 as the scalar plant's NaN: the engine calls that divergence.
 
