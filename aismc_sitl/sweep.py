@@ -17,7 +17,8 @@ Out (:func:`run_sweep`, in ``OUT``):
   ``max_abs_error`` (rad), ``rms_u`` and ``chatter_rms_hf`` (N m); ``mean_rms_error`` (rad, mean over the
   three axes), ``diverged``, ``passed``, ``verdict`` (``passed`` or ``failed``, :func:`sitl.verdict.judge`,
   the same rules as ``aismc-sitl run``) and ``verdict_reason``, ``wall_time_s``; and what replays the point: ``scenario``
-  (absolute path), ``overrides`` (JSON, applied in this order), ``transport`` and ``replay``, the exact
+  (absolute path), ``overrides`` (JSON, applied in this order), ``transport``, ``engine`` (``batch`` or
+  ``scalar``) and ``replay``, the exact
   ``aismc-sitl run`` command line that reproduces the point's ``timeseries.csv`` byte for byte (in-process,
   or MAVLink in lockstep).
 * ``sweep.json``: the spec and the same rows.
@@ -25,6 +26,10 @@ Out (:func:`run_sweep`, in ``OUT``):
   ``heatmap_error_<controller>.png`` (mean RMS tracking error of the completed points, log colour scale)
   and ``heatmap_diverged_<controller>.png`` (fraction of finished points that diverged). A ``:`` in the
   controller's name becomes ``-`` in the file name.
+
+Engines: an in-process sweep (``engine: auto``, the default) flies the points the batched engine can run as
+batches (:mod:`aismc_sitl.sweep_batch`; same rows as the scalar runs, no run folder) and the rest with
+:func:`run_point`; the ``engine`` column and ``sweep.json``'s ``engine`` entry say which and why.
 
 Modules: the spec, its points and the CSV row layout are :mod:`aismc_sitl.sweep_spec`, the heatmaps
 :mod:`aismc_sitl.sweep_plots`, the progress line and ``aismc-sitl sweep`` :mod:`aismc_sitl.sweep_cli`;
@@ -82,8 +87,10 @@ from sitl.scenario import parse_override
 from .api import run_scenario
 from .children import fork_is_safe
 from .launcher import ChildFailed, LauncherOptions
+from .sweep_batch import BatchedPart, run_batched
 from .sweep_plots import plot_heatmaps
 from .sweep_spec import (  # the spec side, re-exported: a sweep is built and run from this module
+    ENGINES,
     STATUSES,
     TRANSPORTS,
     LATENCY_PATH,
@@ -118,6 +125,7 @@ __all__ = [
     "plot_heatmaps",
     "STATUSES",
     "TRANSPORTS",
+    "ENGINES",
     "HARD_GRACE_S",
 ]
 
@@ -344,11 +352,13 @@ def _finish_row(row: dict[str, Any], point: Point) -> dict[str, Any]:
     full.update(_metrics(None))
     full["wall_time_s"] = None
     full.update(row)
+    batched = row.get("engine") == "batch"
     full.update(
         scenario=point.scenario,
         overrides=json.dumps(dict(point.overrides)),
         transport=point.transport,
-        out_dir=point.out_dir or "",
+        engine="batch" if batched else "scalar",
+        out_dir="" if batched else point.out_dir or "",  # a batched point has no run folder (its replay writes one)
     )
     try:
         full["replay"] = shlex.join(replay_argv(point))
@@ -381,6 +391,7 @@ class SweepResult:
     plots: list[Path] = field(default_factory=list)
     plot_note: str = ""
     wall_time_s: float = 0.0
+    engine: dict[str, Any] = field(default_factory=dict)  # points per engine and why a point is scalar
 
     @property
     def counts(self) -> dict[str, int]:
@@ -432,16 +443,23 @@ def run_sweep(
     if progress is not None:
         progress(dict(counts), len(points))
     interrupted = False
+    n = workers or sweep.workers or os.cpu_count() or 1
+    part = BatchedPart(scalar=list(points))
     try:
-        if scheduler:
-            _run_dask(points, scheduler, on_row, point_fn)
+        why_scalar = _why_scalar(sweep, scheduler, point_fn)
+        if why_scalar is None:
+            part = run_batched(points, max(1, n), lambda p, row: on_row(_finish_row(row, p)))
         else:
-            n = workers or sweep.workers or os.cpu_count() or 1
-            _run_local(points, max(1, min(n, len(points))), on_row, point_fn)
+            part.reasons = {p.id: why_scalar for p in points}
+        rest = part.scalar
+        if rest and scheduler:
+            _run_dask(rest, scheduler, on_row, point_fn)
+        elif rest:
+            _run_local(rest, max(1, min(n, len(rest))), on_row, point_fn)
     except KeyboardInterrupt:
         interrupted = True
     ordered = [rows[p.id] for p in points if p.id in rows]
-    result = SweepResult(sweep, points, ordered, out, out / "sweep.csv", out / "sweep.json")
+    result = SweepResult(sweep, points, ordered, out, out / "sweep.csv", out / "sweep.json", engine=part.summary())
     result.wall_time_s = time.perf_counter() - wall0
     _write_outputs(result, interrupted)
     if interrupted:
@@ -460,6 +478,19 @@ def run_sweep(
     return result
 
 
+def _why_scalar(sweep: SweepSpec, scheduler: str | None, point_fn: Callable[[Point], dict[str, Any]]) -> str | None:
+    """Why every point of ``sweep`` runs on the scalar engine (None: the batched engine takes what it can)."""
+    if sweep.transport != "inprocess":
+        return f"transport {sweep.transport}: every point is its own SITL loop"
+    if sweep.engine == "scalar":
+        return "engine: scalar"
+    if scheduler:
+        return "a Dask scheduler runs the points one by one (the batched engine runs on the local workers)"
+    if point_fn is not run_point:
+        return "a custom point function runs each point"
+    return None
+
+
 def _write_outputs(result: SweepResult, interrupted: bool) -> None:
     cols = csv_columns(result.spec)
     with open(result.csv_path, "w", newline="") as fh:
@@ -472,6 +503,7 @@ def _write_outputs(result: SweepResult, interrupted: bool) -> None:
         "finished": len(result.rows),
         "interrupted": interrupted,
         "counts": result.counts,
+        "engine": result.engine,
         "wall_time_s": result.wall_time_s,
         "columns": cols,
         "rows": result.rows,

@@ -20,6 +20,7 @@ from .sweep import run_sweep
 from .sweep_spec import (
     DEFAULT_TIMEOUT_MIN_S,
     DEFAULT_TIMEOUT_PER_SIM_S,
+    ENGINES,
     LATENCY_PATH,
     LOSS_KIND_FOR_RATE,
     LOSS_RATE_PATH,
@@ -141,6 +142,7 @@ def spec_from_args(args: Any) -> SweepSpec:
         "duration_s": arg("duration"),
         "workers": arg("workers"),
         "point_timeout_s": arg("point_timeout"),
+        "engine": arg("engine"),
     }
     if arg("sweep"):
         base = load_sweep(arg("sweep"), **fields)
@@ -178,6 +180,9 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--duration", default=unset, type=float, metavar="S", help="replace the scenario's duration_s")
     p.add_argument("--transport", choices=TRANSPORTS, default=unset,
                    help="mavlink: every point its own two-process SITL loop; inprocess: one process (default: mavlink)")
+    p.add_argument("--engine", choices=ENGINES, default=unset,
+                   help="in process: auto flies the points the batched engine can run as batches and the rest one by one "
+                        "(said per point and in the summary); scalar flies every point one by one (default: auto)")
     p.add_argument("--workers", default=unset, type=int, metavar="N", help=f"local worker processes (default: os.cpu_count() = {os.cpu_count()})")
     p.add_argument("--scheduler", default=unset, metavar="tcp://HOST:PORT", help="run the points on this Dask distributed scheduler (cluster extra)")
     p.add_argument("--point-timeout", default=unset, type=float, metavar="S",
@@ -186,6 +191,13 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--no-plots", action="store_true", help="do not write the heatmap PNGs")
     p.add_argument("--quiet", action="store_true", help="no progress display")
     p.set_defaults(func=cmd_sweep)
+
+
+def engine_line(engine: Mapping[str, Any]) -> str:
+    """One line: how many points each engine flew, and why the scalar ones did."""
+    line = f"engine: {engine.get('batch', 0)} points on the batched engine, {engine.get('scalar', 0)} on the scalar engine"
+    reasons = [f"{len(r['points'])} because {r['reason']}" for r in engine.get("scalar_because", [])]
+    return line + (f" ({'; '.join(reasons)})" if reasons else "")
 
 
 def cmd_sweep(args: Any) -> int:
@@ -204,6 +216,7 @@ def cmd_sweep(args: Any) -> int:
     print(f"sweep: {c['completed']} completed, {c['diverged']} diverged, {c['crashed']} crashed, "
           f"{c['timeout']} timed out in {_fmt_duration(result.wall_time_s)}; "
           f"verdict: {failed} of {c['completed'] + c['diverged']} finished points failed their criteria")
+    print(engine_line(result.engine))
     print(f"wrote {result.csv_path} and {result.json_path}")
     if result.plots:
         print(f"heatmaps: {', '.join(p.name for p in result.plots)}")

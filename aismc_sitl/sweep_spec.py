@@ -22,6 +22,10 @@ from sitl.scenario import load_scenario, load_yaml
 
 STATUSES = ("completed", "diverged", "crashed", "timeout")
 TRANSPORTS = ("mavlink", "inprocess")
+#: ``engine`` of an in-process sweep: ``auto`` flies the points the batched engine (:mod:`sitl.batch`) can run
+#: as batches and the rest one by one with the scalar engine (each row and ``sweep.json`` say which);
+#: ``scalar`` flies every point one by one.
+ENGINES = ("auto", "scalar")
 LATENCY_PATH = "link.both.latency_s"
 LOSS_RATE_PATH = "link.both.loss.rate"
 #: Kind of loss set beside a ``*.loss.rate`` axis value > 0 (unless the kind is given explicitly).
@@ -64,6 +68,8 @@ class SweepSpec:
         Local worker processes (default ``os.cpu_count()``); ignored with a Dask scheduler.
     point_timeout_s : float, optional
         Wall time one point may take (s); default ``max(120, 20 x duration_s)``.
+    engine : str
+        In process: ``auto`` (the batched engine where it can, :mod:`aismc_sitl.sweep_batch`) or ``scalar``.
     """
 
     scenario: str
@@ -75,6 +81,7 @@ class SweepSpec:
     overrides: tuple[tuple[str, Any], ...] = ()
     workers: int | None = None
     point_timeout_s: float | None = None
+    engine: str = "auto"
 
     def __post_init__(self) -> None:
         # Normalise lists (from YAML or a caller) to tuples so that the spec stays hashable and frozen.
@@ -110,6 +117,7 @@ class SweepSpec:
             "set": dict(self.overrides),
             "workers": self.workers,
             "point_timeout_s": self.point_timeout_s,
+            "engine": self.engine,
         }
 
 
@@ -121,6 +129,8 @@ def _validate_spec(s: SweepSpec, source: str = "<sweep>") -> None:
         raise bad("scenario", "expected a scenario YAML file")
     if s.transport not in TRANSPORTS:
         raise bad("transport", f"expected one of {', '.join(TRANSPORTS)}, got {s.transport!r}")
+    if s.engine not in ENGINES:
+        raise bad("engine", f"expected one of {', '.join(ENGINES)}, got {s.engine!r}")
     seen: set[str] = set()
     for i, (path, values) in enumerate(s.axes):
         if not path or path in seen:
@@ -215,7 +225,7 @@ def expand(spec: SweepSpec, out_dir: str | Path | None = None) -> list[Point]:
 
 
 _SWEEP_KEYS = ("scenario", "axes", "latency_ms", "loss", "controllers", "seeds", "transport", "duration_s",
-               "set", "workers", "point_timeout_s")
+               "set", "workers", "point_timeout_s", "engine")
 
 
 def shorthand_axes(latency_ms: Sequence[float] | None, loss: Sequence[float] | None) -> list[tuple[str, tuple[Any, ...]]]:
@@ -279,7 +289,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
     for key in ("controllers", "seeds"):
         if key in data:
             fields[key] = values(key, data[key])
-    for key in ("transport", "duration_s", "workers", "point_timeout_s"):
+    for key in ("transport", "duration_s", "workers", "point_timeout_s", "engine"):
         if data.get(key) is not None:
             fields[key] = data[key]
     if "set" in data:
@@ -299,7 +309,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
 def _axis_column(path: str) -> str:
     """The ``sweep.csv`` column of an axis: its path, or ``axis.<path>`` if that names another column."""
     taken = set(_FIXED_COLUMNS) | set(_metrics(None)) | {"wall_time_s", "scenario", "overrides", "transport",
-                                                          "out_dir", "replay"}
+                                                          "engine", "out_dir", "replay"}
     return f"axis.{path}" if path in taken else path
 
 
@@ -334,5 +344,5 @@ def csv_columns(spec: SweepSpec) -> list[str]:
     """The columns of ``sweep.csv``, in order."""
     cols = ["id", *(_axis_column(p) for p, _ in spec.axes), "controller", "seed", "status", "reason"]
     cols += list(_metrics(None))
-    cols += ["wall_time_s", "scenario", "overrides", "transport", "out_dir", "replay"]
+    cols += ["wall_time_s", "scenario", "overrides", "transport", "engine", "out_dir", "replay"]
     return cols

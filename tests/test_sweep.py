@@ -200,7 +200,9 @@ def test_progress_is_one_line_in_place_on_a_terminal_and_sparse_otherwise():
 def inprocess_sweep(tmp_path_factory):
     out = tmp_path_factory.mktemp("sweep-inprocess")
     seen = []
-    result = run_sweep(_grid(), out, workers=2, progress=lambda counts, total: seen.append((dict(counts), total)))
+    # engine scalar: every point its own run with its run folder (the batched path: tests/test_sweep_batch.py)
+    result = run_sweep(_grid(engine="scalar"), out, workers=2,
+                       progress=lambda counts, total: seen.append((dict(counts), total)))
     return result, seen
 
 

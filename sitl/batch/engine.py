@@ -30,7 +30,7 @@ import numpy as np
 
 from controller.types import AXES
 
-from ..core import CommandPolicy
+from ..core import CommandPolicy, divergence_message
 from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, ExitStatus, reference_signal
 from ..spec import ScenarioSpec
 from .controllers import make_batch_controller
@@ -66,6 +66,18 @@ class BatchResult:
     loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
     verdict_rules: str = VERDICT_RULES  # what ``passed`` applied
     verdicts: list[dict[str, Any]] = field(default_factory=list)  # per vehicle: BatchVerdict.outcome
+    # per vehicle that diverged: sim time (s) and (roll, pitch) rad of the state that left the envelope
+    stop_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
+    stop_roll_pitch: np.ndarray = field(default_factory=lambda: np.zeros((2, 0)))
+
+    def message_of(self, i: int) -> str:
+        """How vehicle ``i``'s run ended, in the scalar runner's words where it has them (divergence)."""
+        code = int(self.status[i])
+        if code == _DIVERGED:
+            return divergence_message(float(self.stop_t_s[i]), *(float(v) for v in self.stop_roll_pitch[:, i]))
+        if code == _FAULT:
+            return f"controller {self.specs[i].controller.name} returned a non-finite torque"
+        return ""
 
     @property
     def diverged(self) -> np.ndarray:
@@ -170,6 +182,8 @@ def run_batch(
     status = np.zeros(n, dtype=np.int64)
     held_torque = np.zeros((3, n))
     held_sat = np.zeros((3, n), dtype=bool)
+    stop_t = np.full(n, np.nan)
+    stop_rp = np.full((2, n), np.nan)
     cols: dict[str, np.ndarray] | None = None
     if series:
         cols = {c: np.full((n_steps, n), np.nan) for c in SERIES_COLUMNS}
@@ -236,6 +250,8 @@ def run_batch(
             div = alive & ~ok
             if div.any():
                 status[div] = _DIVERGED
+                stop_t[div] = t + period
+                stop_rp[:, div] = xn[:2, div]
                 alive = alive & ~div
                 acc.finish(div)
             k_done = k + 1
@@ -263,7 +279,8 @@ def run_batch(
             link_stats[f"{name}_s"] = link.state_steps[code] * period
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
-                       time.perf_counter() - wall0, int(k_done) * n, loop_s, verdicts=verdicts)
+                       time.perf_counter() - wall0, int(k_done) * n, loop_s, verdicts=verdicts,
+                       stop_t_s=stop_t, stop_roll_pitch=stop_rp)
 
 
 def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:
