@@ -69,7 +69,9 @@ class BatchAISMC:
         self.g3_a = gamma[3] * self.a
         self.g4_a = gamma[4] * self.a
         self._g14 = np.stack((self.g1, self.g2, self.g3_a, self.g4_a))
-        self._dt_cache: tuple[float, np.ndarray, np.ndarray] | None = None
+        self._neg_a = -self.a
+        self._neg_g0 = -self.g0
+        self._r = np.empty((5, 3, n))  # the adaptation rates of a step (a work buffer)
         self.period_hint: float | None = None  # the usual sample step, s (set from the first update)
         self.theta_init = per_axis("theta_init")  # (5, 3, N)
         self.eps = per_axis("boundary_layer")
@@ -99,25 +101,12 @@ class BatchAISMC:
         self.freeze = np.zeros((3, n), dtype=bool)
 
     def _decay(self, dt: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """``exp(-a dt)`` and ``(1 - exp(-a dt)) / a`` per axis and vehicle.
-
-        The common step ``d0`` (the period) is computed once and kept; exp runs only where dt differs."""
-        d0 = self.period_hint
-        if d0 is None:
-            alpha = np.exp(-self.a * dt)
-            return alpha, (1.0 - alpha) / self.a
-        if self._dt_cache is None or self._dt_cache[0] != d0:
-            alpha0 = np.exp(-self.a * d0)
-            self._dt_cache = (d0, alpha0, (1.0 - alpha0) / self.a)
-        _, alpha0, gain0 = self._dt_cache
-        other = np.flatnonzero(dt != d0)
-        if other.size == 0:
-            return alpha0, gain0
-        alpha, v_gain = alpha0.copy(), gain0.copy()
-        a = self.a[:, other]
-        al = np.exp(-a * dt[other])
-        alpha[:, other] = al
-        v_gain[:, other] = (1.0 - al) / a
+        """``exp(-a dt)`` and ``(1 - exp(-a dt)) / a`` per axis and vehicle (one exp per element: the same
+        numbers as the scalar's, and cheaper than finding the few vehicles whose step differs)."""
+        alpha = np.multiply(self._neg_a, dt)
+        np.exp(alpha, out=alpha)
+        v_gain = np.subtract(1.0, alpha)
+        v_gain /= self.a
         return alpha, v_gain
 
     def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
@@ -192,14 +181,21 @@ class BatchAISMC:
             gain = self.K + th1 + th2 + a * (th3 + th4)
             v = th0 * beta - gain * sw
             adapt = (abs_s > self.dz) & ~self.freeze
-            r = np.concatenate(((-self.g0 * beta * sigma)[None], g * abs_s))
+            r = self._r  # rows: -gamma_0 beta sigma, then gamma_1..4 (a) |sigma|; written in place
+            np.multiply(self._neg_g0, beta, out=r[0])
+            r[0] *= sigma
+            np.multiply(g, abs_s, out=r[1:])
             if not adapt.all():
-                r = np.where(adapt[None], r, 0.0)
+                np.copyto(r, 0.0, where=~adapt[None])
             if self.any_leak:  # sigma-modification toward theta_init (a zero leak subtracts exactly 0)
-                r[1:] = r[1:] - self.leak * (th[1:] - self.theta_init[1:])
-        new = th + r * dt
+                pull = np.subtract(th[1:], self.theta_init[1:])
+                pull *= self.leak
+                r[1:] -= pull
+        new = r * dt
+        new += th  # th + r dt
         if self.bounded:
-            new = np.minimum(np.maximum(new, self.tmin), self.tmax)  # np.clip is slow with array bounds
+            np.maximum(new, self.tmin, out=new)  # in place (np.clip is slow with array bounds)
+            np.minimum(new, self.tmax, out=new)
         if positive.all():
             self.last_dtheta = new - th
             self.theta = new
@@ -213,11 +209,12 @@ class BatchAISMC:
         if idle.size:
             names = ("u", "int_e", "accel_f", "e0", "theta", "last_dtheta", "freeze", "e_prev", "rate_prev",
                      "v", "sigma", "s")
+            keep = ~valid
             for name, before in zip(names, old):
                 now = getattr(self, name)
                 if now is before:
                     continue
-                now[..., idle] = before[..., idle]
+                np.copyto(now, before, where=keep)  # broadcast over the leading axes
         self.started = started | valid
         return u
 
