@@ -25,7 +25,8 @@ import numpy as np
 
 from ..disturbances import DisturbanceModel
 from ..runner import derived_seeds
-from ..spec import LossOfEffectiveness, ScenarioSpec, StuckRotor
+from ..spec import DisturbanceSpec, LossOfEffectiveness, ScenarioSpec, StuckRotor, UncertaintySpec
+from ..vehicle import VehicleParams
 
 __all__ = ["BatchPlant", "BatchDisturbance", "seeds_of"]
 
@@ -33,6 +34,29 @@ __all__ = ["BatchPlant", "BatchDisturbance", "seeds_of"]
 seeds_of = functools.lru_cache(maxsize=1 << 17)(derived_seeds)
 
 _SQRT2 = math.sqrt(2.0)
+
+
+@functools.lru_cache(maxsize=1 << 12)
+def _shared_model(spec: DisturbanceSpec, duration_s: float) -> DisturbanceModel:
+    return DisturbanceModel(spec, 0, duration_s)
+
+
+def _disturbance_model(s: ScenarioSpec) -> DisturbanceModel:
+    """The scenario's :class:`DisturbanceModel`; one shared model (read only) for the vehicles whose
+    disturbance draws no gusts, since the seed seeds the gust draws and nothing else."""
+    gusts = s.disturbance.gusts
+    if gusts is None or gusts.rate_per_s == 0.0:
+        try:
+            return _shared_model(s.disturbance, s.duration_s)
+        except TypeError:  # an unhashable spec: built per vehicle
+            pass
+    return DisturbanceModel(s.disturbance, seeds_of(s.seed)[0], s.duration_s)
+
+
+@functools.lru_cache(maxsize=1 << 12)
+def _true_vehicle(vehicle: VehicleParams, u: UncertaintySpec) -> VehicleParams:
+    """The vehicle scaled by the scenario's uncertainty (the true plant), computed once per distinct pair."""
+    return vehicle.scaled(u.inertia_scale, u.thrust_coeff_scale, u.drag_coeff_scale)
 
 
 class BatchDisturbance:
@@ -44,7 +68,7 @@ class BatchDisturbance:
 
     def __init__(self, specs: Sequence[ScenarioSpec]):
         n = len(specs)
-        models = [DisturbanceModel(s.disturbance, seeds_of(s.seed)[0], s.duration_s) for s in specs]
+        models = [_disturbance_model(s) for s in specs]
         self.constant = np.zeros((3, n))
         self.amp = np.zeros((3, n))
         self.omega = np.zeros((3, n))
@@ -136,8 +160,7 @@ class BatchPlant:
         if len(dts) != 1:
             raise ValueError("physics_dt_s varies across the batch; the batched engine steps every vehicle together")
         self.physics_dt_s = dts.pop()
-        trues = [s.vehicle.scaled(s.uncertainty.inertia_scale, s.uncertainty.thrust_coeff_scale,
-                                  s.uncertainty.drag_coeff_scale) for s in specs]
+        trues = [_true_vehicle(s.vehicle, s.uncertainty) for s in specs]
         taus = [v.motor_time_constant_s for v in trues]
         if any(t is None for t in taus) and not all(t is None for t in taus):
             raise ValueError("vehicle.motor_time_constant is set for some vehicles of the batch and null for others")
