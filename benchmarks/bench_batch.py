@@ -54,12 +54,13 @@ def _duration(n: int) -> float:
 
 def closed_loop(n: int, duration_s: float, first_seed: int = 0) -> dict[str, float]:
     t0 = time.perf_counter()
+    c0 = time.process_time()
     spec = base_spec(duration_s)
     specs = [dataclasses.replace(spec, seed=first_seed + i) for i in range(n)]
     result = run_batch(specs)
     total = time.perf_counter() - t0
     return {"vehicle_steps": float(result.vehicle_steps), "loop_s": result.loop_s, "total_s": total,
-            "diverged": float(np.sum(result.diverged))}
+            "cpu_s": time.process_time() - c0, "diverged": float(np.sum(result.diverged))}
 
 
 def _chunk(args: tuple[int, float, int]) -> dict[str, float]:

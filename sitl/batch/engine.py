@@ -265,7 +265,7 @@ def run_batch(
         progress(1.0)
     metrics = acc.metrics()
     judge.close(acc.rows, status == _COMPLETED)
-    verdicts = [judge.outcome(i) for i in range(n)]
+    verdicts = judge.outcomes()
     again = np.flatnonzero(judge.unresolved) if _stop_rows is None else np.zeros(0, dtype=np.int64)
     for a in range(0, len(again), _REFLY):  # flown again with their stop known (sitl.batch.verdict)
         part = again[a:a + _REFLY]

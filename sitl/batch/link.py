@@ -46,7 +46,7 @@ from mavlink_bridge.link import DirectionSpec, _truncnorm_from_uniform
 from ..core import AGE_SLACK_S, CommandPolicy, StaleState
 
 from ..spec import ScenarioSpec
-from .plant import seeds_of
+from .seeds import derived_seeds_array
 
 __all__ = [
     "wire_controls",
@@ -225,11 +225,9 @@ class BatchLink:
         self.n_steps = n_steps
         self.period = period_s
         self.o = options
-        seeds = [seeds_of(s.seed) for s in specs]
-        self.down = _Direction([s.link.down for s in specs], np.array([x[3] for x in seeds], dtype=np.uint64),
-                               STREAM_LINK_DOWN)
-        self.up = _Direction([s.link.up for s in specs], np.array([x[2] for x in seeds], dtype=np.uint64),
-                             STREAM_LINK_UP)
+        seeds = derived_seeds_array([s.seed for s in specs])
+        self.down = _Direction([s.link.down for s in specs], seeds[:, 3].copy(), STREAM_LINK_DOWN)
+        self.up = _Direction([s.link.up for s in specs], seeds[:, 2].copy(), STREAM_LINK_UP)
         self.steps_per_s = max(1, int(round(1.0 / period_s)))
         # Step times in whole microseconds (as the link quantises them), with a sentinel past the end.
         self.t_us = np.rint(np.arange(n_steps + 1) * period_s * 1e6).astype(np.int64)

@@ -21,7 +21,7 @@ from mavlink_bridge.counter_rng import STREAM_SENSOR, counter, normal_array
 
 from ..sensors import SENSOR_WIDTH
 from ..spec import ScenarioSpec
-from .plant import seeds_of
+from .seeds import derived_seeds_array
 
 __all__ = ["BatchSensor", "SENSOR_WIDTH", "scalar_noise", "wrap_pi_array"]
 
@@ -59,7 +59,7 @@ class BatchSensor:
                 self.std[3:, i] = ns.rate_std_rad_s
         self.enabled = bool(np.any(self.bias) or np.any(self.std))
         self.noisy = bool(np.any(self.std))
-        self.seeds = np.array([seeds_of(s.seed)[1] for s in specs], dtype=np.uint64)
+        self.seeds = derived_seeds_array([s.seed for s in specs])[:, 1].copy()
         self._slots = np.arange(SENSOR_WIDTH, dtype=np.uint64)[:, None]
 
     def measure(self, x: np.ndarray, step: int) -> np.ndarray:

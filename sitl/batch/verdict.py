@@ -133,6 +133,10 @@ class _Rule:
             self.count += m
         return m
 
+    def broken(self) -> np.ndarray:
+        """Per vehicle of the rule: its entry may be FAILED (the entry is then built to know)."""
+        return self.first >= 0
+
     def time(self, rows: np.ndarray) -> list[float | None]:
         return [None if r < 0 else float(r * self.period) for r in rows.tolist()]
 
@@ -363,6 +367,9 @@ class _SlidingRms(_Rule):
             self.value = np.where(full, np.maximum(self.value, rms), self.value)
             self.first = _mark(self.first, full & (rms > self.bound), k)
 
+    def broken(self) -> np.ndarray:
+        return (self.first >= 0) | ((self.count > 0) & (self.count < self.n))  # a short window: see entries
+
     def entries(self, j: int, completed: bool) -> list[dict[str, Any]]:
         cnt = int(self.count[j])
         value, first = float(self.value[j]), int(self.first[j])
@@ -472,12 +479,20 @@ class BatchVerdict:
         self.rules: list[Any] = []
         self.plan: list[tuple[np.ndarray, list[Any]]] = []  # per criteria group: vehicles, ordered parts
         self.tel_columns: set[str] = set()
+        self._group_rules: list[list[Any]] = []  # per criteria group: its rules
         groups: dict[str, list[int]] = {}
+        texts: dict[int, str] = {}  # repr of each distinct criteria object (specs made by replace share one)
         for i, s in enumerate(specs):
-            groups.setdefault(repr(s.criteria), []).append(i)
+            c = s.criteria
+            text = texts.get(id(c))
+            if text is None:
+                text = texts[id(c)] = repr(c)
+            groups.setdefault(text, []).append(i)
         for members in groups.values():
             idx = np.array(members, dtype=np.int64)
+            first_rule = len(self.rules)
             self.plan.append((idx, self._build(idx, telemetry, stop_rows)))
+            self._group_rules.append(self.rules[first_rule:])
         self.steps = np.zeros(self.n, dtype=np.int64)
         self.completed = np.zeros(self.n, dtype=bool)
         self._where: dict[int, tuple[int, int]] = {}
@@ -521,10 +536,24 @@ class BatchVerdict:
                                              _err(AXES.index(axis)), b, "rad")))
         for i, check in enumerate(crit.checks):
             name = check_name(check, i)
-            windows = np.array([window_bounds(self.specs[int(v)], check.window) for v in idx.tolist()], dtype=float)
+            windows = self._windows(idx, check.window)
             parts.append(("check", _Check(name, windows, end, self._check_parts(
                 check, name, idx, windows, spec, telemetry, stop_rows))))
         return parts
+
+    def _windows(self, idx: np.ndarray, window: Any) -> np.ndarray:
+        """``window_bounds`` of each vehicle of ``idx``, ``(len, 2)`` s; computed once per distinct (faults,
+        reference, duration) object triple, the fields an anchor reads (specs made by replace share them)."""
+        done: dict[tuple[int, int, float], tuple[float, float]] = {}
+        rows = []
+        for v in idx.tolist():
+            s = self.specs[v]
+            key = (id(s.faults), id(s.reference), s.duration_s)
+            w = done.get(key)
+            if w is None:
+                w = done[key] = window_bounds(s, window)
+            rows.append(w)
+        return np.array(rows, dtype=float).reshape(len(rows), 2)
 
     def _check_parts(self, c: Any, name: str, idx, windows, spec, telemetry, stop_rows) -> list[Any]:
         p = f"{name}."
@@ -664,6 +693,27 @@ class BatchVerdict:
         return {"verdict": v["verdict"], "verdict_reason": v["verdict_reason"], "passed": v["passed"],
                 "verdict_criterion": None if first is None else first["criterion"],
                 "first_broken_s": None if first is None else first["first_broken_s"]}
+
+    def outcomes(self) -> list[dict[str, Any]]:
+        """:meth:`outcome` of every vehicle. A vehicle none of whose rules broke has the outcome of any other
+        such vehicle of its criteria group with the same stop (completed, logged rows) and check windows: the
+        entries that can then fail or be not applicable depend on nothing else. One is built per such class."""
+        out: list[dict[str, Any] | None] = [None] * self.n
+        for g, (idx, parts) in enumerate(self.plan):
+            broken = np.zeros(len(idx), dtype=bool)
+            for r in self._group_rules[g]:
+                broken |= r.broken()
+            windows = [q[1].windows for q in parts if q[0] == "check"]
+            key = np.column_stack([self.completed[idx], self.steps[idx], *windows]).astype(float)
+            calm = np.flatnonzero(~broken)
+            if len(calm):
+                _u, first, inverse = np.unique(key[calm], axis=0, return_index=True, return_inverse=True)
+                made = [self.outcome(int(idx[calm[f]])) for f in first.tolist()]
+                for c, u in zip(calm.tolist(), inverse.reshape(-1).tolist()):
+                    out[int(idx[c])] = dict(made[u])
+            for j in np.flatnonzero(broken).tolist():
+                out[int(idx[j])] = self.outcome(int(idx[j]))
+        return out  # type: ignore[return-value]
 
     def _rows_in(self, window: tuple[float, float], steps: int) -> bool:
         t = self.times[:steps]
