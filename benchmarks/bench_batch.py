@@ -9,7 +9,13 @@ What is measured, in vehicle-steps per second (one control step of one vehicle =
 * ``bare RK4``: :meth:`sitl.batch.plant.BatchPlant.advance` alone on the same N vehicles at hover, the
   limit of the closed loop (the plant is a part of it).
 * ``scalar loop``: :func:`sitl.runner.run_linked` (the in-process loop with the link) on one vehicle.
-* workers: the N vehicles cut into one chunk per worker process (``fork``), end to end.
+* workers: the N vehicles cut into one chunk per worker process (``fork``), end to end (pool start and
+  result transfer included), with each worker's set-up and loop time and its CPU seconds.
+* per CPU-second: vehicle-steps per second of CPU time the run's processes got (``time.process_time``
+  in each), which a loaded machine changes far less than the wall-clock rate. On a shared machine the
+  scheduler may give a session one share of the CPUs whatever its number of processes (Linux
+  autogroup: the processes of one session are scheduled as a group), so two workers can get no more
+  CPU than one: compare ``cpu/wall`` (the cores the run got) with the worker count.
 
 The machine may be loaded by other processes: compare the lines of one run (ratios), not runs.
 This is a benchmark, not a test: nothing under ``tests/`` imports it.
@@ -60,11 +66,17 @@ def closed_loop(n: int, duration_s: float, first_seed: int = 0) -> dict[str, flo
     result = run_batch(specs)
     total = time.perf_counter() - t0
     return {"vehicle_steps": float(result.vehicle_steps), "loop_s": result.loop_s, "total_s": total,
-            "cpu_s": time.process_time() - c0, "diverged": float(np.sum(result.diverged))}
+            "loop_cpu_s": result.loop_cpu_s, "cpu_s": time.process_time() - c0, "diverged": float(np.sum(result.diverged))}
 
 
 def _chunk(args: tuple[int, float, int]) -> dict[str, float]:
     return closed_loop(*args)
+
+
+def _limit_threads() -> None:
+    """One BLAS/OpenMP thread per worker (the engine's arrays are elementwise; more threads only compete)."""
+    for name in ("OMP_NUM_THREADS", "OPENBLAS_NUM_THREADS", "MKL_NUM_THREADS"):
+        os.environ[name] = "1"
 
 
 def bare_rk4(n: int, duration_s: float) -> float:
@@ -85,16 +97,20 @@ def scalar(duration_s: float) -> float:
     return len(r.data["t"]) / (time.perf_counter() - t0)
 
 
-def with_workers(n: int, duration_s: float, workers: int) -> float:
-    """End-to-end vehicle-steps/s with the N vehicles in ``workers`` chunks, one per process."""
+def with_workers(n: int, duration_s: float, workers: int) -> dict[str, float]:
+    """The N vehicles in ``workers`` chunks, one per process, end to end: ``rate`` (vehicle-steps per wall
+    second), ``cpu_rate`` (per CPU-second of the workers), wall, the slowest worker's set-up and loop, CPU."""
     sizes = [n // workers + (1 if i < n % workers else 0) for i in range(workers)]
     starts = np.cumsum([0] + sizes[:-1]).tolist()
     ctx = multiprocessing.get_context("fork")
     t0 = time.perf_counter()
-    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx) as pool:
+    with cf.ProcessPoolExecutor(max_workers=workers, mp_context=ctx, initializer=_limit_threads) as pool:
         parts = list(pool.map(_chunk, [(s, duration_s, a) for s, a in zip(sizes, starts) if s]))
     wall = time.perf_counter() - t0
-    return sum(p["vehicle_steps"] for p in parts) / wall
+    steps = sum(p["vehicle_steps"] for p in parts)
+    cpu = sum(p["cpu_s"] for p in parts)
+    return {"rate": steps / wall, "cpu_rate": steps / cpu, "wall_s": wall, "cpu_s": cpu,
+            "setup_s": max(p["total_s"] - p["loop_s"] for p in parts), "loop_s": max(p["loop_s"] for p in parts)}
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -109,25 +125,31 @@ def main(argv: list[str] | None = None) -> int:
     rows = []
     scalar_rate = scalar(5.0)
     print(f"scalar in-process loop with the link (run_linked), one vehicle: {scalar_rate:,.0f} vehicle-steps/s")
-    header = f"{'N':>7} {'sim s':>6} {'closed loop (loop)':>19} {'closed loop (total)':>20} {'bare RK4':>12} " \
-             f"{'loop/RK4':>9} {'loop/scalar':>12}" + "".join(f" {f'{w} workers':>12}" for w in args.workers)
+    header = f"{'N':>7} {'sim s':>6} {'loop':>11} {'total':>11} {'set-up s':>9} {'loop/CPU-s':>11} " \
+             f"{'bare RK4':>11} {'loop/RK4':>9} {'loop/scalar':>12}" + "".join(
+                 f" | {w}w e2e {'/CPU-s':>10} {'cpu/wall':>8} {'set-up s':>8}" for w in args.workers)
+    print("vehicle-steps/s (wall clock unless /CPU-s); e2e = end to end in worker processes; set-up = total - loop")
     print(header)
     for n in args.n:
         d = _duration(n)
         c = closed_loop(n, d)
         loop_rate = c["vehicle_steps"] / c["loop_s"]
         total_rate = c["vehicle_steps"] / c["total_s"]
+        loop_cpu = c["vehicle_steps"] / c["loop_cpu_s"]
         rk4 = bare_rk4(n, d)
         per_workers = {w: with_workers(n, d, w) for w in args.workers}
-        row = {"n": n, "sim_s": d, "loop_rate": loop_rate, "total_rate": total_rate, "rk4_rate": rk4,
-               "scalar_rate": scalar_rate, "workers": per_workers, "diverged": c["diverged"]}
+        row = {"n": n, "sim_s": d, "loop_rate": loop_rate, "total_rate": total_rate, "setup_s": c["total_s"] - c["loop_s"],
+               "total_cpu_rate": c["vehicle_steps"] / c["cpu_s"], "rk4_rate": rk4, "scalar_rate": scalar_rate,
+               "workers": per_workers, "diverged": c["diverged"]}
         rows.append(row)
-        print(f"{n:>7} {d:>6.0f} {loop_rate:>19,.0f} {total_rate:>20,.0f} {rk4:>12,.0f} {loop_rate / rk4:>9.2f} "
-              f"{loop_rate / scalar_rate:>12.1f}" + "".join(f" {per_workers[w]:>12,.0f}" for w in args.workers),
-              flush=True)
-    best = max(max(r["workers"].values()) for r in rows)
-    print(f"best end-to-end closed loop: {best:,.0f} vehicle-steps/s (target {TARGET:,})"
-          f"; load average {os.getloadavg()[0]:.1f} at the end")
+        print(f"{n:>7} {d:>6.0f} {loop_rate:>11,.0f} {total_rate:>11,.0f} {row['setup_s']:>9.2f} {loop_cpu:>11,.0f} "
+              f"{rk4:>11,.0f} {loop_rate / rk4:>9.2f} {loop_rate / scalar_rate:>12.1f}" + "".join(
+                  f" | {p['rate']:>9,.0f} {p['cpu_rate']:>10,.0f} {p['cpu_s'] / p['wall_s']:>8.2f} {p['setup_s']:>8.2f}"
+                  for p in per_workers.values()), flush=True)
+    best = max(max(p["rate"] for p in r["workers"].values()) for r in rows)
+    best_cpu = max(max(p["cpu_rate"] for p in r["workers"].values()) for r in rows)
+    print(f"best end-to-end closed loop: {best:,.0f} vehicle-steps/s (target {TARGET:,} on {os.cpu_count()} CPUs), "
+          f"{best_cpu:,.0f} per CPU-second; load average {os.getloadavg()[0]:.1f} at the end")
     if args.json:
         Path(args.json).write_text(json.dumps({"rows": rows, "load_start": load}, indent=2) + "\n")
     return 0

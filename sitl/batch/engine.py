@@ -64,6 +64,7 @@ class BatchResult:
     wall_s: float = 0.0
     vehicle_steps: int = 0  # steps run times vehicles (the steps of the longest run)
     loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
+    loop_cpu_s: float = 0.0  # CPU time of this process in the step loop
     verdict_rules: str = VERDICT_RULES  # what ``passed`` applied
     verdicts: list[dict[str, Any]] = field(default_factory=list)  # per vehicle: BatchVerdict.outcome
     # per vehicle that diverged: sim time (s) and (roll, pitch) rad of the state that left the envelope
@@ -190,6 +191,7 @@ def run_batch(
     tick = max(1, n_steps // 100)
     k_done = 0
     loop0 = time.perf_counter()
+    cpu0 = time.process_time()
     with np.errstate(all="ignore"):
         for k in range(n_steps):
             t = k * period
@@ -261,6 +263,7 @@ def run_batch(
                 break
     acc.finish(alive)
     loop_s = time.perf_counter() - loop0
+    loop_cpu_s = time.process_time() - cpu0
     if progress is not None:
         progress(1.0)
     metrics = acc.metrics()
@@ -279,7 +282,7 @@ def run_batch(
             link_stats[f"{name}_s"] = link.state_steps[code] * period
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
-                       time.perf_counter() - wall0, int(k_done) * n, loop_s, verdicts=verdicts,
+                       time.perf_counter() - wall0, int(k_done) * n, loop_s, loop_cpu_s, verdicts=verdicts,
                        stop_t_s=stop_t, stop_roll_pitch=stop_rp)
 
 

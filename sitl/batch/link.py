@@ -251,10 +251,13 @@ class BatchLink:
         self.down_best = np.full((self.r_down, n), -1, dtype=np.int64)
         self.newest = np.full(n, -1, dtype=np.int64)
         self.up_ordinal = np.zeros(n, dtype=np.uint64)
-        # Commands in flight, by delivery step: per vehicle one row of [deliver_us, sample, rpm x 4,
-        # torque x 3, saturated x 3] (floats; us and sample indices are exact), deliver_us -1 = none.
-        self.up_ring = np.zeros((self.r_up, n, 12))
-        self.up_ring[:, :, 0] = -1.0
+        # Commands in flight, by delivery step (slot = step modulo r_up), per vehicle: delivery time (us,
+        # -1 = none), the sample answered, rpm, the controller's torque and saturation flags.
+        self.up_deliver = np.full((self.r_up, n), -1, dtype=np.int64)
+        self.up_sample = np.zeros((self.r_up, n), dtype=np.int64)
+        self.up_rpm = np.zeros((self.r_up, 4, n))
+        self.up_torque = np.zeros((self.r_up, 3, n))
+        self.up_sat = np.zeros((self.r_up, 3, n), dtype=bool)
         self.cmd_torque = np.zeros((3, n))  # the controller's torque and saturation flags of the sample whose
         self.cmd_sat = np.zeros((3, n), dtype=bool)  # command is in effect (0 before the first), as logged
         self.cmd_rpm = np.zeros((4, n))
@@ -321,7 +324,12 @@ class BatchLink:
     def sample(self, j: np.ndarray, has: np.ndarray) -> np.ndarray:
         """The ``(6, N)`` measurements of samples ``j`` (those of ``has``; zeros elsewhere)."""
         jj = np.where(has, j, 0) % self.r_down
-        return self.meas_ring[jj, :, self._rows].T
+        if self.r_down > 8:
+            return self.meas_ring[jj, :, self._rows].T
+        out = self.meas_ring[0].copy()  # a few slots: one masked copy per slot (no gather)
+        for r in range(1, self.r_down):
+            np.copyto(out, self.meas_ring[r], where=jj == r)
+        return out
 
     def sample_time(self, j: np.ndarray) -> np.ndarray:
         """Sample times (s) as the companion sees them: whole ms on the wire, ``j T`` on an ideal link."""
@@ -350,28 +358,39 @@ class BatchLink:
         ok = has & (kk < self.n_steps) & ~old
         if not ok.any():
             return
+        k_first = int(np.min(kk, where=ok, initial=self.n_steps))
+        if k_first == int(np.max(kk, where=ok, initial=-1)):  # one delivery step (no jitter): masked copies
+            slot = k_first % self.r_up
+            w = ok & (deliver >= self.up_deliver[slot])
+            np.copyto(self.up_deliver[slot], deliver, where=w)
+            np.copyto(self.up_sample[slot], j, where=w)
+            np.copyto(self.up_rpm[slot], rpm, where=w)
+            np.copyto(self.up_torque[slot], torque, where=w)
+            np.copyto(self.up_sat[slot], sat, where=w)
+            return
         rows = self._rows[ok]
         slots = kk[ok] % self.r_up
-        later = deliver[ok] >= self.up_ring[slots, rows, 0]
+        later = deliver[ok] >= self.up_deliver[slots, rows]
         rows, slots = rows[later], slots[later]
-        payload = np.concatenate((deliver[None, rows], j[None, rows], rpm[:, rows], torque[:, rows], sat[:, rows]))
-        self.up_ring[slots, rows] = payload.T
+        self.up_deliver[slots, rows] = deliver[rows]
+        self.up_sample[slots, rows] = j[rows]
+        self.up_rpm[slots, :, rows] = rpm[:, rows].T
+        self.up_torque[slots, :, rows] = torque[:, rows].T
+        self.up_sat[slots, :, rows] = sat[:, rows].T
 
     def command(self, k: int, alive: np.ndarray) -> np.ndarray:
         """The rotor speeds ``(4, N)`` applied over step ``k``: the newest command, or the stale policy's.
 
         Steps per state are counted for the vehicles still flying (``alive``)."""
         slot = k % self.r_up
-        ring = self.up_ring[slot]
-        new = ring[:, 0] >= 0.0
+        new = self.up_deliver[slot] >= 0
         if new.any():
-            rows = ring.T
-            self.cmd_rpm = np.where(new, rows[2:6], self.cmd_rpm)
-            self.cmd_sample = np.where(new, rows[1].astype(np.int64), self.cmd_sample)
-            self.cmd_torque = np.where(new, rows[6:9], self.cmd_torque)
-            self.cmd_sat = np.where(new, rows[9:12] != 0.0, self.cmd_sat)
+            self.cmd_rpm = np.where(new, self.up_rpm[slot], self.cmd_rpm)
+            self.cmd_sample = np.where(new, self.up_sample[slot], self.cmd_sample)
+            self.cmd_torque = np.where(new, self.up_torque[slot], self.cmd_torque)
+            self.cmd_sat = np.where(new, self.up_sat[slot], self.cmd_sat)
             self.arrival_k = np.where(new, k, self.arrival_k)
-            ring[:, 0] = -1.0
+            self.up_deliver[slot] = -1
         t = k * self.period
         waiting = self.arrival_k < 0
         fresh = ~waiting & (k - self.arrival_k <= self.stale_limit)

@@ -368,7 +368,12 @@ class _SlidingRms(_Rule):
             self.first = _mark(self.first, full & (rms > self.bound), k)
 
     def broken(self) -> np.ndarray:
-        return (self.first >= 0) | ((self.count > 0) & (self.count < self.n))  # a short window: see entries
+        short = (self.count > 0) & (self.count < self.n)  # the whole window is one shorter sliding window
+        if not short.any():
+            return self.first >= 0
+        with np.errstate(all="ignore"):
+            value = np.sqrt(np.maximum(self.cum, 0.0) / np.maximum(self.count, 1))
+        return np.where(short, ~(value <= self.bound), self.first >= 0)  # as entries; NaN: built to know
 
     def entries(self, j: int, completed: bool) -> list[dict[str, Any]]:
         cnt = int(self.count[j])
