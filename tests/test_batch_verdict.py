@@ -116,6 +116,16 @@ def test_failing_and_passing_flights_are_both_compared() -> None:
     assert pid.summary_of(0)["verdict_criterion"] is not None
 
 
+def test_vehicles_sharing_a_verdict_class_each_get_their_own_verdict() -> None:
+    """Copies of passing and failing flights in one batch (the engine builds one outcome per class of
+    vehicles whose rules held): each copy still gets the single run's verdict."""
+    base = ROOT / "paper/scenario3-actuator-fault.yaml"
+    specs = [resolve_spec(base, "pid", None, {"duration_s": 8.0, "faults[0].t_s": t, "seed": seed})
+             for t in (2.0, 7.9) for seed in (1, 2)]
+    batch, verdicts = _check(specs, "classes")
+    assert len(set(verdicts)) == 2, verdicts  # both outcomes are compared
+
+
 def test_a_drawn_fault_time_moves_each_vehicles_windows() -> None:
     """Three vehicles with the rotor fault at different times: the fault-anchored windows are per vehicle."""
     base = ROOT / "faults/rotor2-60pct-5s.yaml"

@@ -160,23 +160,37 @@ class BatchPlant:
         if len(dts) != 1:
             raise ValueError("physics_dt_s varies across the batch; the batched engine steps every vehicle together")
         self.physics_dt_s = dts.pop()
-        trues = [_true_vehicle(s.vehicle, s.uncertainty) for s in specs]
+        # one true vehicle per distinct (vehicle, uncertainty) object pair (specs made by replace share them)
+        which: dict[tuple[int, int], int] = {}
+        trues: list[VehicleParams] = []
+        inverse = np.empty(n, dtype=np.int64)
+        for i, s in enumerate(specs):
+            key = (id(s.vehicle), id(s.uncertainty))
+            u = which.get(key)
+            if u is None:
+                u = which[key] = len(trues)
+                trues.append(_true_vehicle(s.vehicle, s.uncertainty))
+            inverse[i] = u
         taus = [v.motor_time_constant_s for v in trues]
         if any(t is None for t in taus) and not all(t is None for t in taus):
             raise ValueError("vehicle.motor_time_constant is set for some vehicles of the batch and null for others")
         self.lag = taus[0] is not None
-        jx = np.array([v.jx_kg_m2 for v in trues])
-        jy = np.array([v.jy_kg_m2 for v in trues])
-        jz = np.array([v.jz_kg_m2 for v in trues])
+
+        def per_vehicle(values: list[float]) -> np.ndarray:
+            return np.array(values, dtype=float)[inverse]
+
+        jx = per_vehicle([v.jx_kg_m2 for v in trues])
+        jy = per_vehicle([v.jy_kg_m2 for v in trues])
+        jz = per_vehicle([v.jz_kg_m2 for v in trues])
         # rk4_coefficients, the same expressions
         self.ax, self.ay, self.az = (jy - jz) / jx, (jz - jx) / jy, (jx - jy) / jz
         self.ix, self.iy, self.iz = 1.0 / jx, 1.0 / jy, 1.0 / jz
-        self.s = np.array([v.thrust_coeff_n_per_rpm2 * v.arm_length_m / _SQRT2 for v in trues])
-        self.d = np.array([v.drag_coeff_nm_per_rpm2 for v in trues])
-        self.lo = np.array([v.rotor_min_rpm for v in trues])
-        self.hi = np.array([v.rotor_max_rpm for v in trues])
-        self.tau = np.array([t for t in taus]) if self.lag else None
-        self.hover = np.array([v.hover_rpm for v in trues])
+        self.s = per_vehicle([v.thrust_coeff_n_per_rpm2 * v.arm_length_m / _SQRT2 for v in trues])
+        self.d = per_vehicle([v.drag_coeff_nm_per_rpm2 for v in trues])
+        self.lo = per_vehicle([v.rotor_min_rpm for v in trues])
+        self.hi = per_vehicle([v.rotor_max_rpm for v in trues])
+        self.tau = per_vehicle(taus) if self.lag else None  # type: ignore[arg-type]
+        self.hover = per_vehicle([v.hover_rpm for v in trues])
         self.disturbance = BatchDisturbance(specs)
         self._faults(specs)
         self.n = n
