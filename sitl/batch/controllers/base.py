@@ -22,12 +22,23 @@ __all__ = ["SampleClock", "euler_rates_array", "uniform_field", "stack_vec", "ga
 
 
 def euler_rates_array(roll: np.ndarray, pitch: np.ndarray, p: np.ndarray, q: np.ndarray, r: np.ndarray) -> np.ndarray:
-    """:func:`controller.kinematics.euler_rates` on arrays, as ``(3, N)``, in the same arithmetic order."""
+    """:func:`controller.kinematics.euler_rates` on ``(N,)`` arrays, as ``(3, N)``, in the same arithmetic order."""
     s_phi = np.sin(roll)
     c_phi = np.cos(roll)
     sec_theta = 1.0 / np.cos(pitch)
-    a = q * s_phi + r * c_phi
-    return np.stack((p + a * np.sin(pitch) * sec_theta, q * c_phi - r * s_phi, a * sec_theta))
+    a = q * s_phi
+    a += r * c_phi
+    out = np.empty((3,) + np.shape(a))  # written in place: the same products and sums, no stack
+    o = out[0]
+    np.sin(pitch, out=o)
+    o *= a
+    o *= sec_theta
+    o += p
+    np.multiply(q, c_phi, out=out[1])
+    s_phi *= r
+    out[1] -= s_phi
+    np.multiply(a, sec_theta, out=out[2])
+    return out
 
 
 class SampleClock:
