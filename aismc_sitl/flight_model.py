@@ -27,6 +27,7 @@ from typing import Any, Callable
 
 import numpy as np
 
+from controller.numbers import is_integer, is_real
 from mavlink_bridge.endpoint import Endpoint, profile_from_env
 from mavlink_bridge.link import LINK_STREAMS, LinkDirection
 from mavlink_bridge.vehicle_status import heartbeat_modes
@@ -184,23 +185,23 @@ def _check_options(spec: ScenarioSpec, o: ServerOptions) -> tuple[str, float]:
     o.policy.check()
     for name in ("speedup", "lockstep_timeout_s"):
         v = getattr(o, name)
-        if not (math.isfinite(v) and v > 0.0):
+        if not is_real(v, gt=0.0):
             raise ValueError(f"{name}: expected a finite positive number, got {v!r}")
     for name in ("wait_peer_s",):
         v = getattr(o, name)
-        if not (math.isfinite(v) and v >= 0.0):
+        if not is_real(v, ge=0.0):
             raise ValueError(f"{name}: expected a finite number >= 0, got {v!r}")
     if clock == "lockstep" and o.wait_peer_s <= 0.0:
         raise ValueError("wait_peer_s: lockstep needs a peer before step 0; give a positive wait (s)")
     for name, lo, hi in (("system_id", 1, 255), ("component_id", 0, 255), ("rotor_group", 0, 255)):
         v = getattr(o, name)
-        if isinstance(v, bool) or not isinstance(v, int) or not lo <= v <= hi:
+        if not is_integer(v, lo, hi):
             raise ValueError(f"{name}: expected an integer {lo}..{hi}, got {v!r}")
-    if o.cpu is not None and (isinstance(o.cpu, bool) or not isinstance(o.cpu, int) or o.cpu < 0):
+    if o.cpu is not None and not is_integer(o.cpu, 0):
         raise ValueError(f"cpu: expected a CPU index >= 0, got {o.cpu!r}")
     for entry in o.allow or ():
         if (not isinstance(entry, tuple) or len(entry) != 2
-                or not all(isinstance(v, int) and not isinstance(v, bool) and 0 <= v <= 255 for v in entry)):
+                or not all(is_integer(v, 0, 255) for v in entry)):
             raise ValueError(f"allow: expected (system id, component id) pairs of integers 0..255, got {entry!r}")
     return clock, rate
 

@@ -11,6 +11,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 
 
+from controller.numbers import is_integer, is_real
 from controller.types import AXES
 from sitl.errors import ScenarioError
 from sitl.catalog import resolve_scenario
@@ -144,15 +145,15 @@ def _validate_spec(s: SweepSpec, source: str = "<sweep>") -> None:
     if len(set(s.controllers)) != len(s.controllers):
         raise bad("controllers", f"expected distinct controllers, got {list(s.controllers)}")
     for i, seed in enumerate(s.seeds):
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        if seed is not None and not is_integer(seed, 0):
             raise bad(f"seeds[{i}]", f"expected an integer >= 0, got {seed!r}")
     if len(set(s.seeds)) != len(s.seeds):
         raise bad("seeds", f"expected distinct seeds, got {list(s.seeds)}")
     for name in ("duration_s", "point_timeout_s"):
         v = getattr(s, name)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0):
-            raise bad(name, f"expected a number > 0, got {v!r}")
-    if s.workers is not None and (isinstance(s.workers, bool) or not isinstance(s.workers, int) or s.workers < 1):
+        if v is not None and not is_real(v, gt=0.0):
+            raise bad(name, f"expected a finite number > 0, got {v!r}")
+    if s.workers is not None and not is_integer(s.workers, 1):
         raise bad("workers", f"expected an integer >= 1, got {s.workers!r}")
 
 
@@ -185,8 +186,7 @@ def point_overrides(base: Mapping[str, Any], axis_values: Iterable[tuple[str, An
         out[path] = value
         if path == "loss.rate" or path.endswith(".loss.rate"):
             kind = path[: -len("rate")] + "kind"
-            numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if kind not in given and numeric and value > 0:
+            if kind not in given and is_real(value, gt=0.0):
                 out[kind] = LOSS_KIND_FOR_RATE
     return out
 
@@ -263,7 +263,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
         if key not in data:
             return None
         vals = values(key, data[key])
-        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in vals):
+        if not all(is_real(v) for v in vals):
             raise ScenarioError(source, key, f"expected a list of numbers, got {data[key]!r}")
         return vals
 
