@@ -21,6 +21,7 @@ import csv
 import json
 import math
 import os
+from dataclasses import replace
 from pathlib import Path
 from typing import Any, Mapping
 
@@ -31,6 +32,8 @@ from sitl.batch import UnsupportedLink
 from sitl.batch.verdict import VERDICT_RULES
 from sitl.core import STALE_POLICIES, CommandPolicy
 from sitl.errors import ScenarioError
+from sitl.runner import write_timeseries
+from sitl.scenario import parse_override
 from sitl.montecarlo import (
     TRACKING_METRIC,
     StudyResult,
@@ -39,6 +42,7 @@ from sitl.montecarlo import (
     montecarlo,
     study_from_mapping,
 )
+from .plots import pyplot, have_matplotlib
 from .sweep_cli import SweepProgress, _fmt_duration
 
 __all__ = ["add_parser", "cmd_montecarlo", "write_study", "MonteCarloProgress"]
@@ -87,8 +91,6 @@ def write_study(result: StudyResult, out_dir: Path, plots: bool = True, exemplar
     path.write_text(json.dumps(summary, indent=2, default=_json_default) + "\n")
     written.append(path)
     if exemplars:
-        from sitl.runner import write_timeseries
-
         for controller, which in exemplar_series(result).items():
             folder = out_dir / "exemplars" / controller.replace(":", "-")
             folder.mkdir(parents=True, exist_ok=True)
@@ -97,8 +99,6 @@ def write_study(result: StudyResult, out_dir: Path, plots: bool = True, exemplar
                 write_timeseries(p, tuple(data), data)
                 written.append(p)
     if plots:
-        from .plots import have_matplotlib
-
         if have_matplotlib():
             written += _plots(result, out_dir)
     return written
@@ -130,9 +130,7 @@ def _importance(result: StudyResult) -> list[tuple[str, float]]:
 
 
 def _plots(result: StudyResult, out_dir: Path) -> list[Path]:
-    from .plots import _pyplot
-
-    plt = _pyplot()
+    plt = pyplot()
     written = []
     fig, ax = plt.subplots(figsize=(7, 4.5))
     for controller, cols in result.rows.items():
@@ -175,10 +173,6 @@ def _plots(result: StudyResult, out_dir: Path) -> list[Path]:
 
 def _study_from_args(args: argparse.Namespace) -> StudySpec:
     """The study file (if any) with the command line on top of it."""
-    from dataclasses import replace
-
-    from sitl.scenario import parse_override
-
     data: dict[str, Any] = {}
     source = "<command line>"
     if args.study:

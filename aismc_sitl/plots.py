@@ -18,7 +18,9 @@ def have_matplotlib() -> bool:
     return True
 
 
-def _pyplot():
+def pyplot():
+    """matplotlib's pyplot on the Agg backend (no display). Imported here, on first use: matplotlib is the
+    optional ``plot`` extra, and a second of import time no run without plots should pay."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -29,7 +31,7 @@ def _pyplot():
 
 def plot_scenario(results: Sequence, out_dir: str | Path) -> list[Path]:
     """Attitude vs reference, control signals and (AISMC) adaptive estimates of one scenario's runs."""
-    plt = _pyplot()
+    plt = pyplot()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)
     if not results:

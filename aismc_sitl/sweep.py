@@ -62,6 +62,7 @@ import concurrent.futures as cf
 import contextlib
 import csv
 import dataclasses
+import fcntl
 import json
 import math
 import multiprocessing
@@ -70,6 +71,7 @@ import shlex
 import shutil
 import signal
 import socket
+import tempfile
 import time
 import traceback
 from collections import deque
@@ -87,6 +89,7 @@ from sitl.scenario import parse_override
 from .api import run_scenario
 from .children import fork_is_safe
 from .launcher import ChildFailed, LauncherOptions
+from .plots import have_matplotlib
 from .sweep_batch import BatchedPart, run_batched
 from .sweep_plots import plot_heatmaps
 from .sweep_spec import (  # the spec side, re-exported: a sweep is built and run from this module
@@ -211,8 +214,6 @@ def _claimed_cpu(preferred: int | None, index: int) -> Iterator[int | None]:
     if preferred is not None:
         yield preferred
         return
-    import fcntl
-    import tempfile
 
     cpus = sorted(os.sched_getaffinity(0))
     for cpu in cpus:
@@ -465,8 +466,6 @@ def run_sweep(
     if interrupted:
         raise KeyboardInterrupt
     if plots:
-        from .plots import have_matplotlib
-
         if not result.rows:
             result.plot_note = "no finished points to plot"
         elif not sweep.axes:

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import argparse
 import dataclasses
 import math
 import os
@@ -158,7 +159,6 @@ def spec_from_args(args: Any) -> SweepSpec:
 
 def add_parser(subparsers: Any) -> None:
     """Register ``sweep`` on the ``aismc-sitl`` subparsers."""
-    import argparse
 
     unset = argparse.SUPPRESS  # "not given": the sweep file's value, else the default the help names
     p = subparsers.add_parser(

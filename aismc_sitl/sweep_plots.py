@@ -3,20 +3,14 @@
 
 from __future__ import annotations
 
-from .sweep_spec import SweepSpec, _axis_column
-
 import math
 from pathlib import Path
 from typing import Any, Mapping, Sequence
 
+import numpy as np
 
-
-
-
-
-
-
-
+from .plots import pyplot
+from .sweep_spec import SweepSpec, _axis_column
 
 
 # --------------------------------------------------------------------------------------------------
@@ -41,13 +35,10 @@ def plot_heatmaps(spec: SweepSpec, rows: Sequence[Mapping[str, Any]], out_dir: s
     ``diverged`` (all its finished points diverged) or ``n/a`` (crashed or timed out). Divergence cells
     are ``diverged / (completed + diverged)``, annotated with both counts; ``n/a`` when none finished.
     """
-    import numpy as np
+    plt = pyplot()  # matplotlib first (the optional extra), then its parts
     from matplotlib.colors import LogNorm, Normalize
     from matplotlib.patches import Rectangle
 
-    from .plots import _pyplot
-
-    plt = _pyplot()
     out = Path(out_dir)
     x_path, x_values = spec.axes[0]
     y_path, y_values = spec.axes[1] if len(spec.axes) > 1 else ("", ("",))
