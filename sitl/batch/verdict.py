@@ -100,6 +100,8 @@ class _Rule:
 
     ``r0``, ``r1``: first and last row of each vehicle's window (inclusive; the scalar's mask on ``t = k T``)."""
 
+    first: np.ndarray  # per vehicle the row at which the rule broke, -1 while it holds (set by each rule)
+
     def __init__(self, name: str, idx: np.ndarray, windows: np.ndarray, period: float, n_steps: int,
                  stop_rows: np.ndarray | None, n_vehicles: int):
         self.name, self.idx, self.windows, self.period = name, idx, windows, period
