@@ -17,7 +17,7 @@ is only negative semi-definite in the estimates (the estimates need not converge
 outside the boundary layer and the dead zone, and without leakage.
 
 Preset ``robust`` gives ``theta_init``, ``gamma``, ``boundary_layer``, ``adaptation_dead_zone``,
-``theta_min`` and ``theta_max`` as ``'auto'``: they are derived per axis from the vehicle's torque
+``theta_min``, ``theta_max`` and ``leakage`` as ``'auto'``: they are derived per axis from the vehicle's torque
 authority, the nominal inertia, the sensor noise as it reaches sigma and the control period
 (:mod:`controller.aismc_derive`, whose docstring has the derivation; ``vehicle=`` is then required).
 Numbers given for a field are used as given.
@@ -74,7 +74,7 @@ class AISMCGains:
     adaptation_dead_zone: Vec3 | str  # adapt only while |sigma| > this, rad/s^2 (0 = always); or 'auto'
     theta_min: Vec5 | None | str  # projection bounds on Theta_hat_0..4 (None = unbounded); or 'auto'
     theta_max: Vec5 | None | str
-    leakage: float  # sigma-modification rate on Theta_hat_1..4 toward theta_init, 1/s (0 = none)
+    leakage: float | str  # sigma-modification rate on Theta_hat_1..4 toward theta_init, 1/s (0 = none); or 'auto'
     accel_estimate: str  # 'model' | 'derivative'
     accel_filter_hz: float  # cut-off of the 'derivative' estimate
     law: str  # 'corrected' | 'printed'
@@ -109,7 +109,9 @@ class AISMCGains:
             raise ValueError(f"accel_estimate: expected 'model' or 'derivative', got {self.accel_estimate!r}")
         if self.law not in ("corrected", "printed"):
             raise ValueError(f"law: expected 'corrected' or 'printed', got {self.law!r}")
-        if not (self.leakage >= 0.0 and math.isfinite(self.leakage)):
+        if self.leakage != AUTO and not (
+            isinstance(self.leakage, (int, float)) and self.leakage >= 0.0 and math.isfinite(self.leakage)
+        ):
             raise ValueError(f"leakage: expected a finite number >= 0, got {self.leakage!r}")
         if not (self.accel_filter_hz > 0.0 and math.isfinite(self.accel_filter_hz)):
             raise ValueError(f"accel_filter_hz: expected a positive number, got {self.accel_filter_hz!r}")
@@ -159,7 +161,7 @@ class _Axis:
         self.gamma = p.gamma
         self.theta_init = p.theta_init
         self.tmin, self.tmax = p.theta_min, p.theta_max
-        self.leak = g.leakage
+        self.leak = p.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
         self.model_accel = g.accel_estimate == "model"

@@ -35,6 +35,19 @@ preset: bounds derived from the vehicle", has the reasoning at length.
 4. Adaptation speed. At ``|sigma| = eps`` each bound goes from 0 to its maximum in ``T``:
    ``gamma1,2 = (tau / T) / (eps T)``, ``gamma3,4 = tau / (a eps T)`` (their law has the factor ``a``),
    ``gamma0 = J / (a eps^2 T)`` (``|beta| ~ a eps`` at the layer's edge).
+5. Leakage, from where the estimates settle. Under a steady torque ``d`` inside the layer the law holds
+   ``d = G sigma / (a eps)`` with ``sigma != 0`` (the integral of ``e`` in ``s`` carries it: ``e -> 0``,
+   ``sigma -> c s``), so ``|sigma|`` stays above a noise-sized dead zone and only the leakage ``L`` stops
+   the adaptation: ``Theta_i = gamma_i' |sigma| / L`` (``gamma_i'`` the rate of item 4). With
+   ``x = |sigma| / eps`` that gives ``d = (K / a) x + 2 tau (1 + 1 / (a T)) x^2 / (T L)`` and
+   ``Theta3 = Theta4 = tau x / (T L)``: the estimates settle at about ``sqrt(tau d / (2 T L))`` whatever
+   the run's length. ``L`` is chosen so that the largest torque a survivable fault needs, ``d_f`` (the
+   largest holdable single-rotor loss, ``VehicleInfo.fault_torque_nm``: 0.98 N m roll/pitch, 0.118 N m
+   yaw), settles at ``Theta3 = Theta4 = tau / 2``, so that together they never ask for more than the rotors
+   give: ``x = T L / 2`` and ``L = 2 d_f / (T (tau (1 + 1 / (a T)) + K / a))``, 1.43 1/s on roll and pitch,
+   1.39 on yaw. A smaller fault settles lower (``Theta3 ~ (tau / 2) sqrt(d / d_f)``). (The earlier fixed
+   ``L = 0.1`` 1/s put ``Theta3,4`` at 2.6 N m, on the projection bound ``tau``, for a 30 % loss on rotor 2,
+   d = 0.26 N m.)
 """
 
 from __future__ import annotations
@@ -45,10 +58,10 @@ from typing import Any, NamedTuple
 from .authority import VehicleInfo
 
 __all__ = ["AUTO", "AUTO_FIELDS", "AxisParams", "axis_params", "KAPPA_MARGIN", "DEAD_ZONE_SIGMAS",
-           "NOISE_FLOOR_ANGLE_RAD", "NOISE_FLOOR_RATE_RAD_S", "sigma_noise_std"]
+           "leakage_rate", "NOISE_FLOOR_ANGLE_RAD", "NOISE_FLOOR_RATE_RAD_S", "sigma_noise_std"]
 
 AUTO = "auto"
-AUTO_FIELDS = ("theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max")
+AUTO_FIELDS = ("theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max", "leakage")
 KAPPA_MARGIN = 0.5  # fraction of the sampled loop's stability limit used at the largest gain
 DEAD_ZONE_SIGMAS = 16.0  # dead zone in standard deviations of the noise in sigma
 LAYER_OVER_DEAD_ZONE = 2.0  # the boundary layer is at least this many dead zones wide
@@ -61,7 +74,7 @@ Vec5 = tuple[float, float, float, float, float]
 
 class AxisParams(NamedTuple):
     """The parameters of one axis that may be derived: eps (rad/s^2), dead zone (rad/s^2), gamma_0..4,
-    initial Theta_hat_0..4 and the projection bounds (None = unbounded)."""
+    initial Theta_hat_0..4, the projection bounds (None = unbounded) and the leakage rate (1/s)."""
 
     boundary_layer: float
     dead_zone: float
@@ -69,12 +82,19 @@ class AxisParams(NamedTuple):
     theta_init: Vec5
     theta_min: Vec5 | None
     theta_max: Vec5 | None
+    leakage: float
 
 
 def sigma_noise_std(lambda1: float, lambda2: float, c: float, angle_std_rad: float, rate_std_rad_s: float) -> float:
     """Std of the white sensor noise as it reaches sigma, rad/s^2 (item 3 of the module docstring)."""
     a = lambda1 + c
     return math.hypot((lambda2 + c * lambda1) * angle_std_rad, a * rate_std_rad_s)
+
+
+def leakage_rate(k: float, a: float, tau_nm: float, fault_torque_nm: float, t_adapt_s: float) -> float:
+    """Leakage on Theta_hat_1..4, 1/s (item 5 of the module docstring): under the steady torque
+    ``fault_torque_nm`` the adaptation-leakage equilibrium puts Theta3 = Theta4 = ``tau_nm / 2``."""
+    return 2.0 * fault_torque_nm / (t_adapt_s * (tau_nm * (1.0 + 1.0 / (a * t_adapt_s)) + k / a))
 
 
 def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str, Any]:
@@ -100,6 +120,7 @@ def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str,
         tau / (a * eps * t_adapt),
     )
     return {
+        "leakage": leakage_rate(k, a, tau, info.fault_torque_nm[i], t_adapt),
         "boundary_layer": eps,
         "adaptation_dead_zone": dead_zone,
         "gamma": gamma,
@@ -139,6 +160,7 @@ def axis_params(
             theta_init=pick("theta_init", False),
             theta_min=pick("theta_min", False),
             theta_max=pick("theta_max", False),
+            leakage=pick("leakage", False),
         ))
     record = {name: tuple(derived_axes[i][name] for i in range(3)) for name in auto}
     return (params[0], params[1], params[2]), record

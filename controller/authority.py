@@ -29,7 +29,7 @@ from typing import NamedTuple
 from .mixer import Mixer
 
 __all__ = ["VehicleInfo", "torque_authority", "vehicle_info", "hover_speeds_sq", "max_single_rotor_loss",
-           "loss_torque"]
+           "loss_torque", "px4_unit_torque"]
 
 Vec3 = tuple[float, float, float]
 _SQRT2 = math.sqrt(2.0)
@@ -40,13 +40,18 @@ class VehicleInfo(NamedTuple):
 
     ``torque_authority_nm``: per-axis torque authority at the nominal thrust (see the module docstring);
     ``angle_noise_std_rad`` and ``rate_noise_std_rad_s``: 1-sigma white noise of the measured Euler
-    angles and body rates; ``control_period_s``: the nominal sample period of the loop.
+    angles and body rates; ``control_period_s``: the nominal sample period of the loop;
+    ``fault_torque_nm``: the per-axis torque request that holds the largest holdable single-rotor loss
+    (:func:`loss_torque` at :func:`max_single_rotor_loss`, worst rotor); ``px4_unit_torque_nm``: the torque
+    of one unit of PX4's normalised torque on each axis (:func:`px4_unit_torque`).
     """
 
     torque_authority_nm: Vec3
     angle_noise_std_rad: float
     rate_noise_std_rad_s: float
     control_period_s: float
+    fault_torque_nm: Vec3
+    px4_unit_torque_nm: Vec3
 
 
 def _row_gains(mixer: Mixer) -> Vec3:
@@ -74,8 +79,26 @@ def vehicle_info(
             raise ValueError(f"{name}: expected a finite number >= 0, got {value!r}")
     if not (math.isfinite(control_period_s) and control_period_s > 0.0):
         raise ValueError(f"control_period_s: expected a positive number, got {control_period_s!r}")
+    worst_loss = max(max_single_rotor_loss(mixer, thrust_n, rotor) for rotor in (1, 2, 3, 4))
     return VehicleInfo(torque_authority(mixer, thrust_n), float(angle_noise_std_rad), float(rate_noise_std_rad_s),
-                       float(control_period_s))
+                       float(control_period_s), loss_torque(mixer, thrust_n, worst_loss), px4_unit_torque(mixer))
+
+
+def px4_unit_torque(mixer: Mixer) -> Vec3:
+    """Torque (N m) of one unit of PX4's normalised roll, pitch and yaw torque on this quad-X.
+
+    PX4's control allocation (``ControlAllocationPseudoInverse``) takes the pseudo-inverse of the
+    effectiveness matrix, whose columns are each actuator's torque per unit of command (command in [0, 1],
+    thrust linear in it up to the rotor's maximum, so one unit is ``w_max^2 - w_min^2`` of ``w^2``), then
+    scales the roll and pitch columns by ``sqrt(max(|col_roll|^2, |col_pitch|^2) / (n / 2))`` and the yaw
+    column by its largest entry. For a quad-X with row gain ``k`` that makes a unit roll or pitch command
+    move every rotor by ``1 / sqrt(2)`` of its range (torque ``2 sqrt(2) k R``) and a unit yaw command by
+    its whole range (``4 d R``), ``R = w_max^2 - w_min^2``: 6.28 N m on roll and pitch and 1.07 N m on yaw
+    for the paper's vehicle, against a torque authority at hover of 2.68 and 0.323 N m.
+    """
+    span = mixer.rotor_max_rpm ** 2 - mixer.rotor_min_rpm ** 2
+    k_roll, k_pitch, k_yaw = _row_gains(mixer)
+    return (2.0 * _SQRT2 * k_roll * span, 2.0 * _SQRT2 * k_pitch * span, 4.0 * k_yaw * span)
 
 
 def hover_speeds_sq(

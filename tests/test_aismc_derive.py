@@ -80,7 +80,8 @@ def test_explicit_override_wins_and_the_summary_records_what_was_derived():
     'auto' fields are derived and recorded under controller_derived."""
     r = run_scenario(S1, controller="aismc:robust", overrides={"duration_s": 1.0})
     derived = r.summary["controller_derived"]
-    assert set(derived) == {"theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max"}
+    assert set(derived) == {"theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max",
+                            "leakage"}
     r2 = run_scenario(S1, overrides={"duration_s": 1.0, "controller": {"name": "aismc", "preset": "robust",
                                                                        "gains": {"boundary_layer": [3.0, 3.0, 3.0]}}})
     assert "boundary_layer" not in r2.summary["controller_derived"]

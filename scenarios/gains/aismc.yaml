@@ -35,10 +35,11 @@ presets:
     gamma: auto                       # each bound reaches its maximum in adaptation_time_s at |sigma| = eps
     switching: sat
     boundary_layer: auto              # eps: the sampled fast loop keeps half its stability margin at G_max
-    adaptation_dead_zone: auto        # 4 std of the sensor noise as it reaches sigma
+    adaptation_dead_zone: auto        # 16 std of the sensor noise as it reaches sigma
     theta_min: auto                   # [J/2, 0, 0, 0, 0]
     theta_max: auto                   # [2 J, tau/T, tau/T, tau, tau]: tau the axis torque authority
-    leakage: 0.1                      # 1/s, pulls Theta_hat_1..4 back toward theta_init (10 T)
+    leakage: auto                     # 1/s on Theta_hat_1..4: under the torque the largest holdable rotor
+                                      # loss needs, Theta3 and Theta4 settle at tau/2 each (1.4 1/s)
     accel_estimate: model
     accel_filter_hz: 20.0
     law: corrected

@@ -78,7 +78,7 @@ class BatchAISMC:
         if self.bounded:
             self.tmin = per_axis("theta_min")
             self.tmax = per_axis("theta_max")
-        self.leak = stack_vec(gains, "leakage")[None, :]  # (1, N)
+        self.leak = per_axis("leakage")  # (3, N): given, or derived per axis
         self.any_leak = bool(np.any(self.leak))
         self.accel_wc = 2.0 * math.pi * stack_vec(gains, "accel_filter_hz")[None, :]
         self.inertia = np.asarray(inertia, dtype=float)
