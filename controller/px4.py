@@ -15,11 +15,15 @@ is the measured body-rate derivative through a first-order low-pass (PX4's IMU_D
 yaw torque goes through PX4's MC_YAW_TQ_CUTOFF low-pass. Anti-windup as PX4: while the mixer saturates an
 axis in one direction (flags from :meth:`applied`), the integral may only move away from it.
 
-Scaling. PX4's rate loop outputs a normalised torque in [-1, 1] that its control allocation maps to the
-full differential range of the rotors. Here ``torque_nm = torque_n * tau`` with ``tau`` the axis torque
-authority at hover (:func:`controller.authority.torque_authority`: 2.68 N m roll/pitch, 0.323 N m yaw
-for the paper's vehicle), and ``torque_n`` is clamped to [-1, 1] (the output limit). So a gain keeps
-the meaning it has on a PX4 vehicle: MC_ROLLRATE_P = 0.15 asks 15 % of the roll authority per rad/s.
+Scaling. PX4's rate loop outputs a normalised torque in [-1, 1]; its control allocation maps one unit
+to the torque :func:`controller.authority.px4_unit_torque` gives (the pseudo-inverse of the
+effectiveness matrix, normalised as ``ControlAllocationPseudoInverse`` does: a unit roll or pitch command
+moves each rotor by 1/sqrt(2) of its thrust range, a unit yaw command by the whole range). Here
+``torque_nm = torque_n * unit`` with that unit (6.28 N m roll/pitch, 1.07 N m yaw for the paper's
+vehicle), ``torque_n`` clamped to [-1, 1] (the output limit), so a default means on this airframe what
+it means on a PX4 vehicle with these rotors. (An earlier version took the torque authority at hover,
+2.68 / 0.323 N m, as the unit: 2.3x too little on roll and pitch and 3.3x on yaw, which made PX4's
+default yaw loop a 0.46 rad/s rate pole.)
 """
 
 from __future__ import annotations
@@ -70,15 +74,15 @@ class PX4Gains:
 
 
 class PX4:
-    """The cascade of the module docstring on three axes; needs the vehicle's torque authority."""
+    """The cascade of the module docstring on three axes; needs the vehicle's PX4 unit torque."""
 
     name = "px4"
 
     def __init__(self, gains: PX4Gains, inertia_kg_m2: Vec3 | None = None, vehicle: VehicleInfo | None = None):
         if vehicle is None:
-            raise ValueError("px4: needs the vehicle's torque authority (make_controller(..., vehicle=...)): "
-                             "its gains are normalised to it")
-        self.torque_authority_nm = tuple(float(t) for t in vehicle.torque_authority_nm)
+            raise ValueError("px4: needs the vehicle's torque per unit of PX4's normalised torque "
+                             "(make_controller(..., vehicle=...)): its gains are normalised to it")
+        self.unit_torque_nm = tuple(float(t) for t in vehicle.px4_unit_torque_nm)
         self.set_gains(gains)
         self.reset()
 
@@ -142,7 +146,7 @@ class PX4:
             out[2] = self._yaw_f
         elif g.yaw_torque_cutoff_hz > 0.0:
             self._yaw_f = out[2]
-        tau = self.torque_authority_nm
+        tau = self.unit_torque_nm
         clamped = [min(max(out[i], -1.0), 1.0) for i in range(3)]
         for i in range(3):  # the output limit is a saturation too
             self._sat_pos[i] = out[i] > 1.0

@@ -77,3 +77,24 @@ def test_vehicle_info_refuses_bad_sensor_numbers():
         vehicle_info(MIXER, HOVER_N, -1.0, 0.0, 0.01)
     with pytest.raises(ValueError, match=r"^control_period_s: expected a positive number"):
         vehicle_info(MIXER, HOVER_N, 0.0, 0.0, 0.0)
+
+
+def test_px4_unit_torque_is_the_normalised_pseudo_inverse_of_the_effectiveness():
+    """PX4's allocation: pinv of the effectiveness (torque per unit command, one unit = the rotor's w^2
+    range), roll/pitch columns scaled by sqrt(max col norm^2 / (n / 2)), yaw by its largest entry; the
+    torque of a unit command is then what the normalised column makes the rotors produce."""
+    import numpy as np
+
+    from controller.authority import px4_unit_torque
+    from controller.mixer import Mixer
+
+    mixer = Mixer(0.243, 2.02e-7, 4.18e-9, 0.0, 8000.0)
+    span = 8000.0 ** 2
+    k = 2.02e-7 * 0.243 / math.sqrt(2.0)
+    signs = np.array([[-1, 1, 1, -1], [1, -1, 1, -1], [1, 1, -1, -1]], dtype=float)  # any quad-X sign pattern
+    eff = np.vstack([signs * np.array([[k], [k], [4.18e-9]]) * span, np.full((1, 4), 2.02e-7 * span)])
+    mix = np.linalg.pinv(eff)
+    scale_rp = math.sqrt(max(np.sum(mix[:, 0] ** 2), np.sum(mix[:, 1] ** 2)) / 2.0)
+    unit = [eff[i] @ (mix[:, i] / s) for i, s in ((0, scale_rp), (1, scale_rp), (2, mix[:, 2].max()))]
+    assert px4_unit_torque(mixer) == pytest.approx(unit, rel=1e-9)
+    assert px4_unit_torque(mixer) == pytest.approx((6.283, 6.283, 1.070), abs=1e-3)

@@ -20,7 +20,7 @@ from controller.types import Attitude, AttitudeReference, AxisReference, Torque
 GAINS = yaml.safe_load((Path(__file__).resolve().parents[1] / "scenarios" / "gains" / "px4.yaml").read_text())
 PAPER = GAINS["presets"]["paper"]
 VEHICLE = vehicle_info(Mixer(0.243, 2.02e-7, 4.18e-9, 0.0, 8000.0), 1.590 * 9.81, 0.0, 0.0, 0.01)
-TAU = VEHICLE.torque_authority_nm
+TAU = VEHICLE.px4_unit_torque_nm  # one unit of PX4's normalised torque, N m
 ZERO = AxisReference(0.0, 0.0, 0.0, 0.0)
 LEVEL = AttitudeReference(ZERO, ZERO, ZERO)
 
@@ -36,8 +36,8 @@ def test_gains_are_px4_defaults():
     assert PAPER["int_lim"] == [0.3, 0.3, 0.3] and PAPER["rate_max_deg_s"] == [220.0, 220.0, 200.0]
 
 
-def test_rate_p_is_a_fraction_of_the_axis_authority():
-    """Level, a roll rate of -1 rad/s: rate error +1 rad/s gives MC_ROLLRATE_P of the roll authority."""
+def test_rate_p_is_a_fraction_of_the_px4_unit_torque():
+    """Level, a roll rate of -1 rad/s: rate error +1 rad/s gives MC_ROLLRATE_P units of PX4's roll torque."""
     u = make(yaw_torque_cutoff_hz=0.0).update(0.0, Attitude(0, 0, 0, -1.0, 0, 0), LEVEL)
     assert u.roll == pytest.approx(0.15 * TAU[0], rel=1e-12) and u.pitch == 0.0 and u.yaw == 0.0
 
@@ -54,7 +54,7 @@ def test_rate_setpoint_and_output_are_limited():
     ctrl = make()
     u = ctrl.update(0.0, Attitude(-1.0, 0, 0, -10.0, 0, 0), LEVEL)
     assert ctrl.telemetry()["rate_sp_p"] == pytest.approx(math.radians(220.0), rel=1e-12)
-    assert u.roll == TAU[0]  # 0.15 * (3.84 + 10) > 1: clamped to the full authority
+    assert u.roll == TAU[0]  # 0.15 * (3.84 + 10) > 1: clamped to one unit
 
 
 def test_integral_follows_px4_with_i_factor_and_limit():

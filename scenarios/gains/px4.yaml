@@ -3,13 +3,15 @@
 # mc_rate_control params, PX4-Autopilot v1.14; newer releases ship MC_ROLL_P = MC_PITCH_P = 4.0), in
 # PX4's units. Not tuned to this vehicle or to any scenario.
 #
-# Scaling to the paper's vehicle: PX4's rate loop outputs a normalised torque in [-1, 1]; the controller
-# multiplies it by the axis torque authority at hover, computed from the mixer and the rotor limits of
-# Table I (controller/authority.py): 2.68 N m on roll and pitch, 0.323 N m on yaw. So MC_ROLLRATE_P = 0.15
-# is 0.40 N m per rad/s here, MC_RR_INT_LIM = 0.3 is 0.80 N m, MC_YR_INT_LIM = 0.3 is 0.097 N m. With
-# the paper's large inertia (0.1065 kg m^2) this gives a slow rate loop: roll rate-loop pole
-# 0.40 / 0.1065 = 3.8 rad/s, angle loop omega_n = 4.9 rad/s, damping 0.38 (yaw: 1.1 rad/s, 0.20), which is
-# what PX4's defaults would do on this airframe before anyone tuned it.
+# Scaling to the paper's vehicle: PX4's rate loop outputs a normalised torque in [-1, 1], and PX4's
+# control allocation (pseudo-inverse of the effectiveness, normalised: a unit roll/pitch command moves
+# each rotor by 1/sqrt(2) of its thrust range, a unit yaw command by the whole range) makes one unit
+# 6.28 N m on roll and pitch and 1.07 N m on yaw with the rotors of Table I (controller/authority.py,
+# px4_unit_torque). So MC_ROLLRATE_P = 0.15 is 0.94 N m per rad/s here and MC_YAWRATE_P = 0.2 is
+# 0.21 N m per rad/s. With the paper's large inertia this gives: roll rate-loop pole 0.94 / 0.1065 =
+# 8.8 rad/s, angle loop omega_n = 7.6 rad/s, damping 0.58; yaw 0.21 / 0.14 = 1.5 rad/s, omega_n =
+# 2.1 rad/s, damping 0.37, behind the 2 Hz MC_YAW_TQ_CUTOFF: what PX4's defaults do on this airframe
+# before anyone tuned it (a yaw loop that lags a 0.5 rad step by ~0.1 rad).
 presets:
   paper:
     angle_p: [6.5, 6.5, 2.8]               # MC_ROLL_P, MC_PITCH_P, MC_YAW_P (1/s)

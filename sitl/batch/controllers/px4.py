@@ -17,7 +17,7 @@ __all__ = ["BatchPX4"]
 
 
 class BatchPX4:
-    """N PX4-style attitude controllers; the torque authority is each scalar controller's."""
+    """N PX4-style attitude controllers; the unit torque is each scalar controller's."""
 
     name = "px4"
 
@@ -36,7 +36,7 @@ class BatchPX4:
         self.dgyro_wc = 2.0 * math.pi * stack_vec(gains, "dgyro_cutoff_hz")
         self.yaw_wc = 2.0 * math.pi * stack_vec(gains, "yaw_torque_cutoff_hz")  # (N,): one cut-off per vehicle
         self.yaw_on = stack_vec(gains, "yaw_torque_cutoff_hz") > 0.0
-        self.tau = np.array([c.torque_authority_nm for c in controllers], dtype=float).T
+        self.tau = np.array([c.unit_torque_nm for c in controllers], dtype=float).T
         self.clock = SampleClock(n, stack_vec(gains, "max_dt_s"))
         self.integral = np.zeros((3, n))
         self.rate_sp = np.zeros((3, n))
