@@ -15,7 +15,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .kinematics import euler_rates, wrap_pi
+from .sliding import surface_terms
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
 __all__ = ["SMCGains", "SMC"]
@@ -64,21 +64,13 @@ class SMC:
         if self._t_prev is not None and t_s - self._t_prev <= 0.0:
             return self._last  # repeated or out-of-order sample (the law itself is static)
         self._t_prev = t_s
-        roll, pitch, yaw, p, q, r = meas
-        rates = euler_rates(roll, pitch, p, q, r)
-        jx, jy, jz = self.inertia
-        f = ((jy - jz) * q * r, (jz - jx) * p * r, (jx - jy) * p * q)
         g = self.gains
+        s_all, a_ff, f = surface_terms(meas, ref, self.inertia, g.C)
+        self.s = list(s_all)
         u = [0.0, 0.0, 0.0]
-        for i, (angle, axref) in enumerate(zip((roll, pitch, yaw), ref)):
-            e = axref.angle - angle
-            if i == 2:
-                e = wrap_pi(e)
-            e_dot = axref.rate - rates[i]
-            s = e_dot + g.C[i] * e
-            self.s[i] = s
+        for i, s in enumerate(s_all):
             sg = 1.0 if s > 0.0 else (-1.0 if s < 0.0 else 0.0)
-            u[i] = self.inertia[i] * (axref.accel + g.C[i] * e_dot) - f[i] + g.K1[i] * sg + g.K2[i] * s
+            u[i] = self.inertia[i] * a_ff[i] - f[i] + g.K1[i] * sg + g.K2[i] * s
         self._last = Torque(*u)
         return self._last
 

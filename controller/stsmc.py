@@ -23,7 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
-from .kinematics import euler_rates, wrap_pi
+from .sliding import surface_terms
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
 __all__ = ["STSMCGains", "STSMC", "sufficient_k1"]
@@ -89,21 +89,12 @@ class STSMC:
                 return self._last
             dt = min(dt, self.gains.max_dt_s)
         self._t_prev = t_s
-        roll, pitch, yaw, p, q, r = meas
-        rates = euler_rates(roll, pitch, p, q, r)
-        jx, jy, jz = self.inertia
-        f = ((jy - jz) * q * r, (jz - jx) * p * r, (jx - jy) * p * q)
-        g = self.gains
+        s_all, a_ff, f = surface_terms(meas, ref, self.inertia, self.gains.C)
+        self.s = list(s_all)
         u = [0.0, 0.0, 0.0]
-        for i, (angle, axref) in enumerate(zip((roll, pitch, yaw), ref)):
-            e = axref.angle - angle
-            if i == 2:
-                e = wrap_pi(e)
-            e_dot = axref.rate - rates[i]
-            s = e_dot + g.C[i] * e
-            self.s[i] = s
+        for i, s in enumerate(s_all):
             w = self._implicit(i, s, dt)
-            u[i] = self.inertia[i] * (axref.accel + g.C[i] * e_dot + w) - f[i]
+            u[i] = self.inertia[i] * (a_ff[i] + w) - f[i]
         self._last = Torque(*u)
         return self._last
 

@@ -8,8 +8,8 @@ import numpy as np
 
 from controller.smc import SMCGains
 
-from .aismc import _wrap_row
-from .base import SampleClock, euler_rates_array, gains_of, stack_vec
+from .base import SampleClock, gains_of, stack_vec
+from .sliding import surface_terms_array
 
 __all__ = ["BatchSMC"]
 
@@ -32,17 +32,9 @@ class BatchSMC:
 
     def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
         valid, _first, _dt = self.clock.step(t, active)
-        roll, pitch, _yaw, p, q, r = meas
-        rates = euler_rates_array(roll, pitch, p, q, r)
-        jx, jy, jz = self.inertia
-        f = np.stack(((jy - jz) * q * r, (jz - jx) * p * r, (jx - jy) * p * q))
-        e = ref[0] - meas[:3]
-        e = np.concatenate((e[:2], _wrap_row(e[2:3])))
-        e_dot = ref[1] - rates
-        C = self.C
-        s = e_dot + C * e
+        s, a_ff, f = surface_terms_array(meas, ref, self.inertia, self.C)
         self.s = np.where(valid[None, :], s, self.s)
-        return self.inertia * (ref[2] + C * e_dot) - f + self.K1 * np.sign(s) + self.K2 * s
+        return self.inertia * a_ff - f + self.K1 * np.sign(s) + self.K2 * s
 
     def applied(self, applied: np.ndarray, saturated: np.ndarray, updated: np.ndarray) -> None:
         """Static law: nothing to wind up."""

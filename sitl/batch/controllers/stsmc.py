@@ -8,8 +8,8 @@ import numpy as np
 
 from controller.stsmc import STSMCGains
 
-from .aismc import _wrap_row
-from .base import SampleClock, euler_rates_array, gains_of, stack_vec
+from .base import SampleClock, gains_of, stack_vec
+from .sliding import surface_terms_array
 
 __all__ = ["BatchSTSMC"]
 
@@ -33,15 +33,7 @@ class BatchSTSMC:
 
     def update(self, t: np.ndarray, active: np.ndarray, meas: np.ndarray, ref: np.ndarray) -> np.ndarray:
         valid, _first, h = self.clock.step(t, active)
-        roll, pitch, _yaw, p, q, r = meas
-        rates = euler_rates_array(roll, pitch, p, q, r)
-        jx, jy, jz = self.inertia
-        f = np.stack(((jy - jz) * q * r, (jz - jx) * p * r, (jx - jy) * p * q))
-        e = ref[0] - meas[:3]
-        e[2] = _wrap_row(e[2])
-        e_dot = ref[1] - rates
-        C = self.C
-        s = e_dot + C * e
+        s, a_ff, f = surface_terms_array(meas, ref, self.inertia, self.C)
         # the implicit step of STSMC._implicit, element by element
         k1, k2, z = self.k1, self.k2, self.z
         s_hat = s - h * z
@@ -58,7 +50,7 @@ class BatchSTSMC:
         self.s = np.where(vmask, s, self.s)
         self.dz = np.where(vmask, dz, self.dz)
         self.z = np.where(vmask, z_new, self.z)
-        return self.inertia * (ref[2] + C * e_dot + w) - f
+        return self.inertia * (a_ff + w) - f
 
     def applied(self, applied: np.ndarray, saturated: np.ndarray, updated: np.ndarray) -> None:
         sat = saturated & updated[None, :]
