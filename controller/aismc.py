@@ -46,6 +46,7 @@ from dataclasses import dataclass
 from .aismc_derive import AUTO, AUTO_FIELDS, AxisParams, axis_params
 from .authority import VehicleInfo
 from .kinematics import euler_rates, wrap_pi
+from .numbers import is_real
 from .types import Attitude, AttitudeReference, AxisReference, Torque, ZERO_TORQUE
 
 __all__ = ["AISMCGains", "AISMC", "AxisParams", "AUTO", "AUTO_FIELDS"]
@@ -109,9 +110,7 @@ class AISMCGains:
             raise ValueError(f"accel_estimate: expected 'model' or 'derivative', got {self.accel_estimate!r}")
         if self.law not in ("corrected", "printed"):
             raise ValueError(f"law: expected 'corrected' or 'printed', got {self.law!r}")
-        if self.leakage != AUTO and not (
-            isinstance(self.leakage, (int, float)) and self.leakage >= 0.0 and math.isfinite(self.leakage)
-        ):
+        if self.leakage != AUTO and not is_real(self.leakage, ge=0.0):
             raise ValueError(f"leakage: expected a finite number >= 0, got {self.leakage!r}")
         if not (self.accel_filter_hz > 0.0 and math.isfinite(self.accel_filter_hz)):
             raise ValueError(f"accel_filter_hz: expected a positive number, got {self.accel_filter_hz!r}")

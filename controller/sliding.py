@@ -19,7 +19,9 @@ __all__ = ["surface_terms"]
 Vec3 = tuple[float, float, float]
 
 
-def surface_terms(meas: Attitude, ref: AttitudeReference, inertia_kg_m2: Vec3, slope_1_s: Vec3) -> tuple[Vec3, Vec3, Vec3]:
+def surface_terms(
+    meas: Attitude, ref: AttitudeReference, inertia_kg_m2: tuple[float, ...], slope_1_s: tuple[float, ...]
+) -> tuple[Vec3, Vec3, Vec3]:
     """``(s, a_ff, f)`` per axis (roll, pitch, yaw); see the module docstring."""
     roll, pitch, yaw, p, q, r = meas
     rates = euler_rates(roll, pitch, p, q, r)
