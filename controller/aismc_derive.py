@@ -12,10 +12,12 @@ preset: bounds derived from the vehicle", has the reasoning at length.
 1. What the law can hold. Between samples ``u_dot = -a u + Theta0_hat beta - G sw(sigma)`` with
    ``G = K + Theta1_hat + Theta2_hat + a (Theta3_hat + Theta4_hat)``; with ``|sw| <= 1`` and ``beta = 0``
    in steady state, the torque the law can hold is ``G / a``. Theta3 bounds ``|f|`` and Theta4 ``|Delta_f|``
-   (torques, N m): neither can usefully exceed what the rotors give, so ``Theta3,4 in [0, tau]``; Theta1
-   and Theta2 bound torque *rates*: a full-authority change within ``T``, ``Theta1,2 in [0, tau / T]``.
-   Theta0 estimates the inertia: ``[J / 2, 2 J]``, starting at ``J``. Then ``G_max / a >= 2 tau``: any
-   torque the vehicle can produce can be held (the hand-picked bounds gave ``G_max / a`` = 0.09 N m).
+   (torques, N m); together the switching term never needs to ask for more than the rotors give, so each
+   gets half the authority, ``Theta3,4 in [0, tau / 2]``; Theta1 and Theta2 bound torque *rates*: that
+   share within ``T``, ``Theta1,2 in [0, tau / (2 T)]``. Theta0 estimates the inertia: ``[J / 2, 2 J]``,
+   starting at ``J``. Then ``G_max / a = tau (1 + 1 / (a T)) + K / a >= tau``: any torque the vehicle can
+   produce can be asked for (the hand-picked bounds gave ``G_max / a`` = 0.09 N m; an earlier derivation
+   gave each ``tau``, ``G_max / a >= 2 tau``, which doubled the boundary layer of item 2 and halved the stiffness in it).
 2. Sampled stability of the fast loop. With the model acceleration estimate, ``sigma = u / J + r`` (``r``
    the error terms), so inside the boundary layer the sampled ``u`` obeys
    ``u+ = (alpha - (1 - alpha) kappa) u + ...``, ``alpha = exp(-a dt)``, ``kappa = G / (a eps J)``:
@@ -33,21 +35,23 @@ preset: bounds derived from the vehicle", has the reasoning at length.
    ``NOISE_FLOOR_ANGLE_RAD``, ``NOISE_FLOOR_RATE_RAD_S`` (a good attitude estimate), so that a clean run
    still has a dead zone.
 4. Adaptation speed. At ``|sigma| = eps`` each bound goes from 0 to its maximum in ``T``:
-   ``gamma1,2 = (tau / T) / (eps T)``, ``gamma3,4 = tau / (a eps T)`` (their law has the factor ``a``),
-   ``gamma0 = J / (a eps^2 T)`` (``|beta| ~ a eps`` at the layer's edge).
+   ``gamma1,2 = (tau / (2 T)) / (eps T)``, ``gamma3,4 = (tau / 2) / (a eps T)`` (their law has the factor
+   ``a``), ``gamma0 = J / (a eps^2 T)`` (``|beta| ~ a eps`` at the layer's edge).
 5. Leakage, from where the estimates settle. Under a steady torque ``d`` inside the layer the law holds
    ``d = G sigma / (a eps)`` with ``sigma != 0`` (the integral of ``e`` in ``s`` carries it: ``e -> 0``,
    ``sigma -> c s``), so ``|sigma|`` stays above a noise-sized dead zone and only the leakage ``L`` stops
    the adaptation: ``Theta_i = gamma_i' |sigma| / L`` (``gamma_i'`` the rate of item 4). With
-   ``x = |sigma| / eps`` that gives ``d = (K / a) x + 2 tau (1 + 1 / (a T)) x^2 / (T L)`` and
-   ``Theta3 = Theta4 = tau x / (T L)``: the estimates settle at about ``sqrt(tau d / (2 T L))`` whatever
-   the run's length. ``L`` is chosen so that the largest torque a survivable fault needs, ``d_f`` (the
-   largest holdable single-rotor loss, ``VehicleInfo.fault_torque_nm``: 0.98 N m roll/pitch, 0.118 N m
-   yaw), settles at ``Theta3 = Theta4 = tau / 2``, so that together they never ask for more than the rotors
-   give: ``x = T L / 2`` and ``L = 2 d_f / (T (tau (1 + 1 / (a T)) + K / a))``, 1.43 1/s on roll and pitch,
-   1.39 on yaw. A smaller fault settles lower (``Theta3 ~ (tau / 2) sqrt(d / d_f)``). (The earlier fixed
-   ``L = 0.1`` 1/s put ``Theta3,4`` at 2.6 N m, on the projection bound ``tau``, for a 30 % loss on rotor 2,
-   d = 0.26 N m.)
+   ``x = |sigma| / eps`` that gives ``d = (K / a) x + tau (1 + 1 / (a T)) x^2 / (T L)`` and
+   ``Theta3 = Theta4 = (tau / 2) x / (T L)``: the estimates settle where the leakage puts them, whatever
+   the run's length, and the loop's stiffness in the layer is ``d / |sigma|``, i.e.
+   ``x = d / (2 Theta3)``: the higher the estimates settle (relative to ``tau / 2``), the stiffer.
+   ``L`` is the smallest leakage that keeps every survivable fault off the bound: the torque the largest
+   holdable single-rotor loss needs, ``d_f`` (``VehicleInfo.fault_torque_nm``: 0.98 N m roll/pitch,
+   0.118 N m yaw), settles exactly at ``Theta3 = Theta4 = tau / 2`` (``x = T L``):
+   ``L = d_f / (T (tau (1 + 1 / (a T)) + K / a))``, 0.717 1/s on roll and pitch, 0.699 on yaw. A smaller
+   fault settles at ``Theta3 ~ (tau / 2) sqrt(d / d_f)``. (The earlier fixed ``L = 0.1`` 1/s, with the
+   bounds at ``tau``, put ``Theta3,4`` at 2.61 N m, 3 % under the bound, for a 30 % loss on rotor 2,
+   d = 0.26 N m: the leakage-adaptation equilibrium, not a slow drift.)
 """
 
 from __future__ import annotations
@@ -93,8 +97,8 @@ def sigma_noise_std(lambda1: float, lambda2: float, c: float, angle_std_rad: flo
 
 def leakage_rate(k: float, a: float, tau_nm: float, fault_torque_nm: float, t_adapt_s: float) -> float:
     """Leakage on Theta_hat_1..4, 1/s (item 5 of the module docstring): under the steady torque
-    ``fault_torque_nm`` the adaptation-leakage equilibrium puts Theta3 = Theta4 = ``tau_nm / 2``."""
-    return 2.0 * fault_torque_nm / (t_adapt_s * (tau_nm * (1.0 + 1.0 / (a * t_adapt_s)) + k / a))
+    ``fault_torque_nm`` the adaptation-leakage equilibrium puts Theta3 = Theta4 at their bound ``tau_nm / 2``."""
+    return fault_torque_nm / (t_adapt_s * (tau_nm * (1.0 + 1.0 / (a * t_adapt_s)) + k / a))
 
 
 def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str, Any]:
@@ -105,9 +109,10 @@ def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str,
     s_a = max(info.angle_noise_std_rad, NOISE_FLOOR_ANGLE_RAD)
     s_r = max(info.rate_noise_std_rad_s, NOISE_FLOOR_RATE_RAD_S)
     dead_zone = DEAD_ZONE_SIGMAS * sigma_noise_std(l1, l2, c, s_a, s_r)
-    rate_bound = tau / t_adapt
+    share = 0.5 * tau  # each of Theta3, Theta4 (and Theta1, Theta2 over T): together the whole authority
+    rate_bound = share / t_adapt
     theta_min = (0.5 * inertia, 0.0, 0.0, 0.0, 0.0)
-    theta_max = (2.0 * inertia, rate_bound, rate_bound, tau, tau)
+    theta_max = (2.0 * inertia, rate_bound, rate_bound, share, share)
     g_max = k + theta_max[1] + theta_max[2] + a * (theta_max[3] + theta_max[4])
     alpha = math.exp(-a * info.control_period_s)
     kappa_max = KAPPA_MARGIN * (1.0 + alpha) / (1.0 - alpha)
@@ -116,8 +121,8 @@ def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str,
         inertia / (a * eps * eps * t_adapt),
         rate_bound / (eps * t_adapt),
         rate_bound / (eps * t_adapt),
-        tau / (a * eps * t_adapt),
-        tau / (a * eps * t_adapt),
+        share / (a * eps * t_adapt),
+        share / (a * eps * t_adapt),
     )
     return {
         "leakage": leakage_rate(k, a, tau, info.fault_torque_nm[i], t_adapt),

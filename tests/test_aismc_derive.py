@@ -57,7 +57,7 @@ def test_paper_vehicle_loss_limit_is_where_the_damaged_rotor_reaches_its_top_spe
 
 @pytest.mark.parametrize("noise", [(0.0, 0.0), (2e-3, 0.0), (2e-3, 1e-2)])
 def test_derived_bounds_meet_the_derivation(noise):
-    """G_max / a >= 2 tau (any torque the rotors give can be held); kappa at G_max is at most
+    """G_max / a >= tau (the switching term can ask for any torque the rotors give); kappa at G_max is at most
     KAPPA_MARGIN of the sampled loop's stability limit; the dead zone is DEAD_ZONE_SIGMAS std of the noise
     in sigma (with the noise floor for a clean sensor); the boundary layer is wider than the dead zone."""
     ctrl, info = _robust(*noise)
@@ -65,7 +65,7 @@ def test_derived_bounds_meet_the_derivation(noise):
     for i, p in enumerate(ctrl.axis_params):
         a = g.lambda1[i] + g.c[i]
         g_max = g.K[i] + p.theta_max[1] + p.theta_max[2] + a * (p.theta_max[3] + p.theta_max[4])
-        assert g_max / a >= 2.0 * info.torque_authority_nm[i]
+        assert g_max / a >= info.torque_authority_nm[i]
         alpha = math.exp(-a * PERIOD_S)
         assert g_max / (a * p.boundary_layer * INERTIA[i]) <= KAPPA_MARGIN * (1 + alpha) / (1 - alpha) * (1 + 1e-12)
         s_a, s_r = max(noise[0], 1e-4), max(noise[1], 1e-3)
@@ -146,6 +146,11 @@ def test_robust_recovers_from_any_single_rotor_loss_with_sensor_noise(rotor, los
 # disturbance: 3.5 mN m on roll with 0.01 rad/s rate noise). While the estimates leak back after a
 # transient the gain is above u / dz (measured up to 1.5x the prediction): the bound is twice it.
 HF_MARGIN = 2.0
+THETA_FRACTION_MAX = 0.9  # of the derived range: off the bound
+# Of the derived range, over the same scenario without noise. Under noise yaw's layer is two dead zones
+# wide (46 rad/s^2 against 3.7 without noise), so yaw holds its torque at a larger sigma and its estimates
+# settle higher: +0.07 to +0.12 of the range in scenario 2 (0.74 -> 0.81-0.86).
+NOISE_THETA_RISE_MAX = 0.2
 
 
 def _predicted_rms_hf(held_nm: float, inertia: float, noise: dict) -> float:
@@ -164,8 +169,11 @@ def test_robust_chatters_as_derived_from_the_held_torque_with_estimates_off_thei
     """With sensor noise (seeds 0 and 1): rms_hf of the robust AISMC's torque <= HF_MARGIN x the derived
     noise torque (_predicted_rms_hf of the RMS of its 0.1 s average) on every axis (the factor against the PID is
     about u / (N kp s_a) with angle noise alone, ~30x in scenario 2, whose disturbance needs ~0.09 N m), and
-    Theta_hat_1..4 stay below half their derived range (they adapt to the scenario's disturbance, but no
-    estimate is pinned on a bound by the noise)."""
+    no Theta_hat_1..4 reaches THETA_FRACTION_MAX of its derived range or rises more than NOISE_THETA_RISE_MAX
+    of it above the noiseless run (they adapt to the scenario's torque, not to the noise: scenario 2's yaw
+    needs 0.09 N m, 0.75 of the largest holdable fault's, and sits at 0.74 of its range without noise).
+    """
+    clean = run_scenario(scenario, controller="aismc:robust")
     for seed in (0, 1):
         robust = run_scenario(scenario, controller="aismc:robust", seed=seed, overrides={"sensor_noise": noise})
         assert robust.summary["status"] == "completed"
@@ -179,4 +187,8 @@ def test_robust_chatters_as_derived_from_the_held_torque_with_estimates_off_thei
         for i, axis in enumerate(("roll", "pitch", "yaw")):
             for j in range(1, 5):
                 lo, hi = d["theta_min"][i][j], d["theta_max"][i][j]
-                assert robust.data[f"theta{j}_{axis}"].max() < lo + 0.5 * (hi - lo), (axis, j)
+                key = f"theta{j}_{axis}"
+                noisy_frac = (robust.data[key].max() - lo) / (hi - lo)
+                clean_frac = (clean.data[key].max() - lo) / (hi - lo)
+                assert noisy_frac < THETA_FRACTION_MAX, (axis, j, noisy_frac)
+                assert noisy_frac < clean_frac + NOISE_THETA_RISE_MAX, (axis, j, noisy_frac, clean_frac)

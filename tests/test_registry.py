@@ -200,5 +200,5 @@ def test_auto_is_refused_where_a_field_cannot_be_derived():
 
 
 def test_px4_needs_the_vehicle():
-    with pytest.raises(ValueError, match=r"^px4: needs the vehicle's torque authority"):
+    with pytest.raises(ValueError, match=r"^px4: needs the vehicle's torque per unit of PX4's normalised torque"):
         make_controller("px4", PRESETS["px4"]["paper"], INERTIA_KG_M2)

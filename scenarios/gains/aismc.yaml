@@ -37,9 +37,9 @@ presets:
     boundary_layer: auto              # eps: the sampled fast loop keeps half its stability margin at G_max
     adaptation_dead_zone: auto        # 16 std of the sensor noise as it reaches sigma
     theta_min: auto                   # [J/2, 0, 0, 0, 0]
-    theta_max: auto                   # [2 J, tau/T, tau/T, tau, tau]: tau the axis torque authority
+    theta_max: auto                   # [2 J, tau/(2T), tau/(2T), tau/2, tau/2]: tau the axis torque authority
     leakage: auto                     # 1/s on Theta_hat_1..4: under the torque the largest holdable rotor
-                                      # loss needs, Theta3 and Theta4 settle at tau/2 each (1.4 1/s)
+                                      # loss needs, Theta3 and Theta4 settle on their bound tau/2 (0.7 1/s)
     accel_estimate: model
     accel_filter_hz: 20.0
     law: corrected
