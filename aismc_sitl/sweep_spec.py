@@ -11,6 +11,7 @@ from typing import Any, Iterable, Mapping, Sequence
 
 
 
+from controller.numbers import is_integer, is_real
 from controller.types import AXES
 from sitl.errors import ScenarioError
 from sitl.catalog import resolve_scenario
@@ -22,6 +23,10 @@ from sitl.scenario import load_scenario, load_yaml
 
 STATUSES = ("completed", "diverged", "crashed", "timeout")
 TRANSPORTS = ("mavlink", "inprocess")
+#: ``engine`` of an in-process sweep: ``auto`` flies the points the batched engine (:mod:`sitl.batch`) can run
+#: as batches and the rest one by one with the scalar engine (each row and ``sweep.json`` say which);
+#: ``scalar`` flies every point one by one.
+ENGINES = ("auto", "scalar")
 LATENCY_PATH = "link.both.latency_s"
 LOSS_RATE_PATH = "link.both.loss.rate"
 #: Kind of loss set beside a ``*.loss.rate`` axis value > 0 (unless the kind is given explicitly).
@@ -64,6 +69,8 @@ class SweepSpec:
         Local worker processes (default ``os.cpu_count()``); ignored with a Dask scheduler.
     point_timeout_s : float, optional
         Wall time one point may take (s); default ``max(120, 20 x duration_s)``.
+    engine : str
+        In process: ``auto`` (the batched engine where it can, :mod:`aismc_sitl.sweep_batch`) or ``scalar``.
     """
 
     scenario: str
@@ -75,6 +82,7 @@ class SweepSpec:
     overrides: tuple[tuple[str, Any], ...] = ()
     workers: int | None = None
     point_timeout_s: float | None = None
+    engine: str = "auto"
 
     def __post_init__(self) -> None:
         # Normalise lists (from YAML or a caller) to tuples so that the spec stays hashable and frozen.
@@ -110,6 +118,7 @@ class SweepSpec:
             "set": dict(self.overrides),
             "workers": self.workers,
             "point_timeout_s": self.point_timeout_s,
+            "engine": self.engine,
         }
 
 
@@ -121,6 +130,8 @@ def _validate_spec(s: SweepSpec, source: str = "<sweep>") -> None:
         raise bad("scenario", "expected a scenario YAML file")
     if s.transport not in TRANSPORTS:
         raise bad("transport", f"expected one of {', '.join(TRANSPORTS)}, got {s.transport!r}")
+    if s.engine not in ENGINES:
+        raise bad("engine", f"expected one of {', '.join(ENGINES)}, got {s.engine!r}")
     seen: set[str] = set()
     for i, (path, values) in enumerate(s.axes):
         if not path or path in seen:
@@ -134,15 +145,15 @@ def _validate_spec(s: SweepSpec, source: str = "<sweep>") -> None:
     if len(set(s.controllers)) != len(s.controllers):
         raise bad("controllers", f"expected distinct controllers, got {list(s.controllers)}")
     for i, seed in enumerate(s.seeds):
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        if seed is not None and not is_integer(seed, 0):
             raise bad(f"seeds[{i}]", f"expected an integer >= 0, got {seed!r}")
     if len(set(s.seeds)) != len(s.seeds):
         raise bad("seeds", f"expected distinct seeds, got {list(s.seeds)}")
     for name in ("duration_s", "point_timeout_s"):
         v = getattr(s, name)
-        if v is not None and (isinstance(v, bool) or not isinstance(v, (int, float)) or not v > 0):
-            raise bad(name, f"expected a number > 0, got {v!r}")
-    if s.workers is not None and (isinstance(s.workers, bool) or not isinstance(s.workers, int) or s.workers < 1):
+        if v is not None and not is_real(v, gt=0.0):
+            raise bad(name, f"expected a finite number > 0, got {v!r}")
+    if s.workers is not None and not is_integer(s.workers, 1):
         raise bad("workers", f"expected an integer >= 1, got {s.workers!r}")
 
 
@@ -175,8 +186,7 @@ def point_overrides(base: Mapping[str, Any], axis_values: Iterable[tuple[str, An
         out[path] = value
         if path == "loss.rate" or path.endswith(".loss.rate"):
             kind = path[: -len("rate")] + "kind"
-            numeric = isinstance(value, (int, float)) and not isinstance(value, bool)
-            if kind not in given and numeric and value > 0:
+            if kind not in given and is_real(value, gt=0.0):
                 out[kind] = LOSS_KIND_FOR_RATE
     return out
 
@@ -215,7 +225,7 @@ def expand(spec: SweepSpec, out_dir: str | Path | None = None) -> list[Point]:
 
 
 _SWEEP_KEYS = ("scenario", "axes", "latency_ms", "loss", "controllers", "seeds", "transport", "duration_s",
-               "set", "workers", "point_timeout_s")
+               "set", "workers", "point_timeout_s", "engine")
 
 
 def shorthand_axes(latency_ms: Sequence[float] | None, loss: Sequence[float] | None) -> list[tuple[str, tuple[Any, ...]]]:
@@ -253,7 +263,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
         if key not in data:
             return None
         vals = values(key, data[key])
-        if any(isinstance(v, bool) or not isinstance(v, (int, float)) for v in vals):
+        if not all(is_real(v) for v in vals):
             raise ScenarioError(source, key, f"expected a list of numbers, got {data[key]!r}")
         return vals
 
@@ -279,7 +289,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
     for key in ("controllers", "seeds"):
         if key in data:
             fields[key] = values(key, data[key])
-    for key in ("transport", "duration_s", "workers", "point_timeout_s"):
+    for key in ("transport", "duration_s", "workers", "point_timeout_s", "engine"):
         if data.get(key) is not None:
             fields[key] = data[key]
     if "set" in data:
@@ -299,7 +309,7 @@ def load_sweep(path: str | Path, **replace: Any) -> SweepSpec:
 def _axis_column(path: str) -> str:
     """The ``sweep.csv`` column of an axis: its path, or ``axis.<path>`` if that names another column."""
     taken = set(_FIXED_COLUMNS) | set(_metrics(None)) | {"wall_time_s", "scenario", "overrides", "transport",
-                                                          "out_dir", "replay"}
+                                                          "engine", "out_dir", "replay"}
     return f"axis.{path}" if path in taken else path
 
 
@@ -334,5 +344,5 @@ def csv_columns(spec: SweepSpec) -> list[str]:
     """The columns of ``sweep.csv``, in order."""
     cols = ["id", *(_axis_column(p) for p, _ in spec.axes), "controller", "seed", "status", "reason"]
     cols += list(_metrics(None))
-    cols += ["wall_time_s", "scenario", "overrides", "transport", "out_dir", "replay"]
+    cols += ["wall_time_s", "scenario", "overrides", "transport", "engine", "out_dir", "replay"]
     return cols

@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
-Contract: pure bookkeeping over simulated time, no sockets and no clocks. The flight-model process
-(:mod:`aismc_sitl.flight_model`) and the in-process loop with a link (:func:`sitl.runner.run_linked`) both decide
+Contract: pure bookkeeping over simulated time, no sockets and no clocks. The step core every transport runs
+(:class:`sitl.step_core.StepCore`: the flight-model process and the in-process loop with a link) decides
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is
@@ -20,6 +20,7 @@ from dataclasses import dataclass
 from typing import Sequence
 
 __all__ = [
+    "ExitStatus",
     "StaleState",
     "STALE_POLICIES",
     "CommandPolicy",
@@ -32,6 +33,16 @@ __all__ = [
 
 STALE_POLICIES = ("hold", "hover", "cut")
 AGE_SLACK_S = 1e-9  # float slack of the command-age comparison (ages are whole periods)
+
+
+class ExitStatus(enum.Enum):
+    """How a run ended; the value is a sentence for people."""
+
+    COMPLETED = "completed: ran to the end of the scenario"
+    DIVERGED = "diverged: |roll| or |pitch| passed the divergence limit, or the state became non-finite"
+    CONTROLLER_FAULT = "stopped: the controller returned a non-finite torque"
+    STOPPED = "stopped: the run ended early (interrupted, or a process of the MAVLink loop failed)"
+    UNCOMMANDED = "uncommanded: the flight model accepted no rotor command (every one refused, or none sent)"
 
 
 class StaleState(enum.IntEnum):
