@@ -208,7 +208,7 @@ def link_summary(link: LinkSpec, mode: str, down: LinkDirection | None, up: Link
                        "two processes (the launcher does)")
     for name, spec, direction, msg_type, n in (("down", link.down, down, _DOWN_TYPE, ideal_counts[0]),
                                                ("up", link.up, up, UP_TYPE, ideal_counts[1])):
-        entry: dict[str, Any] = {"msg_type": msg_type, "configured": link_to_dict(spec),  # type: ignore[arg-type]  # any of its dataclasses as data
+        entry: dict[str, Any] = {"msg_type": msg_type, "configured": link_to_dict(spec),
                                  "observed": None}
         if final and mode == "sim_time":
             entry["observed"] = _observed(spec, direction, msg_type, n)

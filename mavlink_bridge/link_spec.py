@@ -480,6 +480,6 @@ def _plain(value: Any) -> Any:
     return value
 
 
-def link_to_dict(link: LinkSpec) -> dict[str, Any]:
-    """The LinkSpec as plain JSON data: field names as keys, as in a link section (every value is finite)."""
+def link_to_dict(link: LinkSpec | DirectionSpec) -> dict[str, Any]:
+    """A LinkSpec or DirectionSpec as plain JSON data: field names as keys, as in a link section (values finite)."""
     return _plain(link)
