@@ -56,6 +56,9 @@ class StaleState(enum.IntEnum):
 
 
 _POLICY_STATE = {"hold": StaleState.HOLD, "hover": StaleState.HOVER, "cut": StaleState.CUT}
+# The members as module constants for the per-step code: reading ``StaleState.FRESH`` goes through the
+# enum class's attribute machinery each time (hundreds of ns on CPython 3.11), a global is a dict read.
+_FRESH, _HOLD, _CUT, _WAITING = StaleState.FRESH, StaleState.HOLD, StaleState.CUT, StaleState.WAITING
 
 
 @dataclass(frozen=True)
@@ -142,19 +145,20 @@ class CommandHold:
 
     def select(self, k: int, t_s: float) -> Sequence[float]:
         """Rotor speeds (rpm) for step ``k`` at sim time ``t_s``; updates ``state``."""
-        if self.arrival_k < 0:
-            new = StaleState.WAITING
+        arrival_k = self.arrival_k
+        if arrival_k < 0:
+            new = _WAITING
             rpm: Sequence[float] = self._hover4
-        elif k - self.arrival_k <= self._limit:
-            new = StaleState.FRESH
+        elif k - arrival_k <= self._limit:
+            new = _FRESH
             rpm = self.rpm  # type: ignore[assignment]
         else:
             new = self._policy_state
-            if self.state is StaleState.FRESH:
+            if self.state is _FRESH:
                 self.stale_since_s = t_s
-            if new is StaleState.HOLD:
+            if new is _HOLD:
                 rpm = self.rpm  # type: ignore[assignment]
-            elif new is StaleState.CUT:
+            elif new is _CUT:
                 rpm = self._cut4
             else:
                 c = self.rpm

@@ -35,7 +35,7 @@ from mavlink_bridge.wire import (
     wire_rotor_rpm,
 )
 
-from .core import CommandPolicy, ExitStatus, StaleState, divergence_message, within_limits
+from .core import CommandPolicy, ExitStatus, StaleState
 from .step_core import SimClock, StepCore, StopRun
 from .disturbances import DisturbanceModel
 from .metrics import summarize
@@ -229,65 +229,88 @@ def run_inprocess(
                          "runs in simulated time (lockstep): use transport 'mavlink', or clock lockstep")
     if not spec.link.is_ideal:
         return run_linked(spec, policy or CommandPolicy(), progress)
-    if policy is not None:
-        policy.check()  # with an ideal link in lockstep every command answers its own step: always fresh
     wall0 = time.perf_counter()
-    plant = build_plant(spec)
-    sensor = build_sensor(spec)
-    stack = build_control_stack(spec)
-    period = spec.control_period_s
-    n_steps = int(round(spec.duration_s * spec.control_rate_hz))
-    limit = spec.divergence_limit_rad
-    tel_keys = tuple(stack.telemetry())
-    telemetry_values = _telemetry_values(stack.controller)
-    columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tel_keys
-    # The log is one flat list of numbers, row after row (extend is cheaper than a tuple per row, and numpy
-    # converts a flat list faster); columns_from_flat cuts it into the named columns at the end.
-    log: list[float] = []
-    log_row = log.extend
-    status = ExitStatus.COMPLETED
-    message = ""
-    tick = max(1, n_steps // 100)
-    step = stack.step
-    measure = sensor.measure
-    advance = plant.advance
-    rpm_lo, rpm_hi = spec.vehicle.rotor_min_rpm, spec.vehicle.rotor_max_rpm
-    x = plant.state
-    for k in range(n_steps):
-        t = k * period
-        rpm = plant.rotor_rpm
-        try:
-            if wire_rounding:
-                out = step(*wire_attitude(t, measure(x)))
-                cmd = wire_rotor_rpm(out.rotor_rpm, rpm_lo, rpm_hi)
-            else:
-                out = step(t, measure(x))
-                cmd = out.rotor_rpm
-        except FloatingPointError as exc:
-            status, message = ExitStatus.CONTROLLER_FAULT, str(exc)
-            break
-        ref, tq, _applied, sat, _rpm_cmd = out  # a ControlOutput
-        log_row([t, *x, *rpm, ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *sat, *telemetry_values()])
-        advance(period, cmd)
-        x = plant.state
-        if not within_limits(*x, limit):
-            status = ExitStatus.DIVERGED
-            message = divergence_message(t + period, x.roll, x.pitch)
-            break
-        if progress is not None and k % tick == 0:
-            progress(k / n_steps)
+    # An ideal link in lockstep: every command answers its own step's sample (age 0, fresh) and every
+    # ATTITUDE is delivered; the policy is checked, and plays no part.
+    core = _core(spec, policy or CommandPolicy())
+    source = _IdealStack(spec, core, wire_rounding)
+    core.run(source, SimClock(core.n_steps, progress))
     if progress is not None:
         progress(1.0)
-    data = columns_from_flat(columns, log)
-    n = len(data["t"])
-    # An ideal link in lockstep: every step's command answers that step's own sample (age 0, fresh), and
-    # every ATTITUDE is delivered.
-    data.update(cmd_age_s=np.zeros(n), stale_state=np.full(n, float(StaleState.FRESH)), delivered=np.ones(n))
+    data = source.data()
     wall = time.perf_counter() - wall0
-    summary = build_summary(
-        spec, data, status, message, wall_time_s=wall, transport="inprocess" + ("+wire" if wire_rounding else "")
-    )
-    return RunResult(spec, columns + LINK_COLUMNS, data, summary, status, message)
+    summary = build_summary(spec, data, core.status, core.message, wall_time_s=wall,
+                            transport="inprocess" + ("+wire" if wire_rounding else ""))
+    return RunResult(spec, source.logged + LINK_COLUMNS, data, summary, core.status, core.message)
+
+
+def _core(spec: ScenarioSpec, policy: CommandPolicy, down: LinkDirection | None = None,
+          up: LinkDirection | None = None) -> StepCore:
+    """The step core of an in-process run of ``spec`` (its plant, sensor, rate, duration, limits)."""
+    rate = spec.control_rate_hz
+    v = spec.vehicle
+    return StepCore(build_plant(spec), build_sensor(spec), policy, rate, int(round(spec.duration_s * rate)),
+                    spec.divergence_limit_rad, v.hover_rpm, v.rotor_min_rpm, v.rotor_max_rpm, down, up)
+
+
+class _IdealStack:
+    """The command source of :func:`run_inprocess` over an ideal link: the control stack answers each
+    step's own sample at once (:meth:`~sitl.step_core.StepCore.take_now`); with ``wire_rounding`` the
+    measurement and the command pass the MAVLink path's conversions (float32 fields, ms time,
+    normalised controls). Nothing reaches ``deliver`` or ``arrived``: there is no link to carry it."""
+
+    def __init__(self, spec: ScenarioSpec, core: StepCore, wire_rounding: bool):
+        stack = build_control_stack(spec)
+        self.core = core
+        self.step = stack.step
+        self.telemetry_values = _telemetry_values(stack.controller)
+        self.logged = VEHICLE_COLUMNS + CONTROL_COLUMNS + tuple(stack.telemetry())
+        self.take_now = core.take_now
+        self.rpm_lo, self.rpm_hi = core.rpm_lo, core.rpm_hi
+        self.publish = self._publish_wire if wire_rounding else self._publish_exact
+        self.log: list[float] = []  # one flat list of numbers, row after row
+        self.log_extend = self.log.extend
+        self.out: Any = None  # the ControlOutput of this step
+
+    def _publish_exact(self, k: int, t: float, meas: Any) -> float:
+        try:
+            self.out = out = self.step(t, meas)
+        except FloatingPointError as exc:
+            raise StopRun(ExitStatus.CONTROLLER_FAULT, str(exc)) from None
+        self.take_now(t, out.rotor_rpm)
+        return 1.0
+
+    def _publish_wire(self, k: int, t: float, meas: Any) -> float:
+        try:
+            self.out = out = self.step(*wire_attitude(t, meas))
+            rpm = wire_rotor_rpm(out.rotor_rpm, self.rpm_lo, self.rpm_hi)
+        except FloatingPointError as exc:
+            raise StopRun(ExitStatus.CONTROLLER_FAULT, str(exc)) from None
+        self.take_now(t, rpm)
+        return 1.0
+
+    def deliver(self, k: int, t: float, due: list[Any]) -> None:
+        raise AssertionError("an ideal link delivers nothing later: the sample is answered in publish")
+
+    def arrived(self, payload: Any) -> None:
+        raise AssertionError("an ideal link carries no command: it is taken in publish")
+
+    def row(self, t: float, x: Any, rpm_now: Sequence[float], age_s: float, state: StaleState, delivered: float) -> None:
+        """The vehicle's and the controller's columns; the link columns are the same every step (age 0,
+        fresh, delivered) and are added by :meth:`data`."""
+        ref, tq, _applied, sat, _rpm = self.out
+        self.log_extend([t, *x, *rpm_now, ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *sat,
+                         *self.telemetry_values()])
+
+    def data(self) -> dict[str, np.ndarray]:
+        """The logged columns and the link columns, after checking that every row was fresh."""
+        data = columns_from_flat(self.logged, self.log)
+        n = len(data["t"])
+        fresh = self.core.hold.state_steps[StaleState.FRESH]
+        if fresh != n:  # an ideal link's every command answers its own step: nothing else is possible
+            raise AssertionError(f"{n - fresh} of {n} steps over an ideal link were not fresh")
+        data.update(cmd_age_s=np.zeros(n), stale_state=np.full(n, float(StaleState.FRESH)), delivered=np.ones(n))
+        return data
 
 
 def _plain_gains(gains: Mapping[str, Any]) -> dict[str, Any]:
@@ -404,13 +427,9 @@ def run_linked(
     seeds = derived_seeds(spec.seed)
     down = LinkDirection(link.down, int(seeds[3]), stream=LINK_STREAMS["down"])
     up = LinkDirection(link.up, int(seeds[2]), stream=LINK_STREAMS["up"])
-    rate = spec.control_rate_hz
-    n_steps = int(round(spec.duration_s * rate))
-    v = spec.vehicle
-    core = StepCore(build_plant(spec), build_sensor(spec), policy, rate, n_steps, spec.divergence_limit_rad,
-                    v.hover_rpm, v.rotor_min_rpm, v.rotor_max_rpm, down, up)
+    core = _core(spec, policy, down, up)
     source = _LinkedStack(spec, core)
-    core.run(source, SimClock(n_steps, progress))
+    core.run(source, SimClock(core.n_steps, progress))
     if progress is not None:
         progress(1.0)
     data = columns_from_flat(source.columns, source.log)
@@ -438,7 +457,7 @@ class _LinkedStack:
         self.step, self.reference = stack.step, stack.reference
         self.telemetry_values = _telemetry_values(stack.controller)
         tel_keys = tuple(stack.telemetry())
-        self.nan_ctrl = (math.nan,) * (len(CONTROL_COLUMNS) + len(tel_keys))
+        self.nan_ctrl = (math.nan,) * (len(CONTROL_COLUMNS) - 3 + len(tel_keys))  # but the reference
         self.columns = VEHICLE_COLUMNS + CONTROL_COLUMNS + tel_keys + LINK_COLUMNS
         link = spec.link
         self.frames = _Frames(link.down.baud is not None or link.up.baud is not None)
@@ -447,7 +466,7 @@ class _LinkedStack:
         self.rpm_lo, self.rpm_hi = core.rpm_lo, core.rpm_hi
         self.submit_down, self.submit_up = core.down.submit, core.up.submit  # type: ignore[union-attr]
         self.log: list[float] = []  # one flat list of numbers, row after row
-        self.answered: dict[int, tuple[float, ...]] = {}  # sample -> the controller's columns for it
+        self.answered: dict[int, tuple[float, ...]] = {}  # sample -> its controller columns but the reference
         self.answered_count = 0
         self.refused = {"out_of_range": 0, "non_finite": 0, "too_old": 0}
         self.newest_delivered = -1
@@ -459,9 +478,9 @@ class _LinkedStack:
     def publish(self, k: int, t: float, meas: Any) -> float:
         frames = self.frames
         submit = self.submit_down
-        ms = sim_time_ms(t)
         t_w, m_w = wire_attitude(t, meas)
         if frames.needed:  # the fields exactly as the flight model packs them
+            ms = sim_time_ms(t)
             fields = attitude_fields(t, meas)
             qw = quaternion_wxyz(fields[1], fields[2], fields[3])
             a_size = frames.size(lambda m: m.attitude_encode(*fields))
@@ -474,7 +493,7 @@ class _LinkedStack:
         if k % self.steps_per_s == 0:
             submit(t, None, "HEARTBEAT", frames.size(lambda m: m.heartbeat_encode(2, 0, 129, 0, 4)))
             submit(t, None, "SYSTEM_TIME", frames.size(
-                lambda m: m.system_time_encode(self.epoch_us + int(round(t * 1e6)), ms)))
+                lambda m: m.system_time_encode(self.epoch_us + int(round(t * 1e6)), sim_time_ms(t))))
         return delivered
 
     def deliver(self, k: int, t: float, due: list[Any]) -> None:
@@ -495,8 +514,7 @@ class _LinkedStack:
         controls = wire_controls(rpm_cmd, self.rpm_lo, self.rpm_hi)
         if not math.isfinite(controls[0] + controls[1] + controls[2] + controls[3]):
             raise StopRun(ExitStatus.CONTROLLER_FAULT, f"non-finite rotor command {rpm_cmd} rpm at t={tj:.6f} s")
-        self.answered[j] = (ref.roll.angle, ref.pitch.angle, ref.yaw.angle, *tq, *(1.0 * s for s in sat),
-                            *self.telemetry_values())
+        self.answered[j] = (*tq, *sat, *self.telemetry_values())  # the reference is logged per step (row)
         self.answered_count += 1
         self.submit_up(t, (s_to_usec(tj), controls), _UP_TYPE, _CMD_FRAME_BYTES)
 
@@ -510,7 +528,7 @@ class _LinkedStack:
         sample the command in effect answered (NaN before the first)."""
         ref_k = self.ref_k
         ctrl = self.answered.get(self.core.cmd_sample, self.nan_ctrl)
-        self.log.extend([t, *x, *rpm_now, ref_k.roll.angle, ref_k.pitch.angle, ref_k.yaw.angle, *ctrl[3:], age_s,
+        self.log.extend([t, *x, *rpm_now, ref_k.roll.angle, ref_k.pitch.angle, ref_k.yaw.angle, *ctrl, age_s,
                          float(state), delivered])
 
 

@@ -5,7 +5,8 @@ with no sockets and no wall clock of its own. Per step, in this order:
 
 1. measure the plant (``sensor.measure(plant.state)``);
 2. ``source.publish(k, t, meas)`` offers the step's messages to the ``down`` link direction (or sends
-   them itself when the link is not emulated) and returns whether its ATTITUDE will be delivered (1.0/0.0);
+   them itself when the link is not emulated, or, in process over an ideal link, answers the sample at
+   once through :meth:`StepCore.take_now`) and returns whether its ATTITUDE will be delivered (1.0/0.0);
 3. with a link, what ``down`` has due at ``t`` goes to ``source.deliver(k, t, due)`` (the peer: a
    socket, or the companion's control stack, which may offer answers to ``up``);
 4. ``clock.obtain(k, t)``: the clock's wait for the command (lockstep, freerun, realtime; in process the
@@ -19,15 +20,16 @@ with no sockets and no wall clock of its own. Per step, in this order:
 8. ``clock.end_step(k)``: True ends the run (a signal, or a flush and the realtime pacing before it).
 
 A source may raise :class:`StopRun` (a controller fault) to end the run before the step's row. Two
-plug-ins make a transport: the command source (in process the control stack behind the companion's
-sample policy, :func:`sitl.runner.run_linked`; in the flight-model process the MAVLink endpoint,
+plug-ins make a transport: the command source (in process the control stack, answering each sample at
+once over an ideal link or behind the companion's sample policy over an emulated one,
+:func:`sitl.runner.run_inprocess`; in the flight-model process the MAVLink endpoint,
 :mod:`aismc_sitl.flight_model`) and the clock.
 """
 
 from __future__ import annotations
 
 import math
-from typing import Any, Protocol, Sequence
+from typing import Any, Callable, Protocol, Sequence
 
 from mavlink_bridge.link import LinkDirection
 from mavlink_bridge.wire import CommandRejected, controls_to_rpm, sample_of, usec_to_s
@@ -58,26 +60,29 @@ class CommandSource(Protocol):
 
 
 class Clock(Protocol):
-    """How the steps are paced: ``obtain`` waits for the step's command, ``end_step`` may end the run."""
+    """How the steps are paced: ``obtain(k, t)`` waits for the step's command, ``end_step(k)`` may end the
+    run; either may be None (nothing to do at that phase: the core skips it, deciding once per run)."""
 
-    def obtain(self, k: int, t: float) -> None: ...
-    def end_step(self, k: int) -> bool: ...
+    @property
+    def obtain(self) -> Callable[[int, float], None] | None: ...
+    @property
+    def end_step(self) -> Callable[[int], bool] | None: ...
 
 
 class SimClock:
     """Simulated time only (in process): nothing to wait for; ``progress(fraction)`` about 100 times a run."""
 
-    def __init__(self, n_steps: int, progress: Any = None):
+    obtain = None  # the answer is there already
+
+    def __init__(self, n_steps: int, progress: Callable[[float], None] | None = None):
         self._tick = max(1, n_steps // 100)
         self._n = n_steps
         self._progress = progress
+        self.end_step = self._report if progress is not None else None
 
-    def obtain(self, k: int, t: float) -> None:
-        pass
-
-    def end_step(self, k: int) -> bool:
-        if self._progress is not None and k % self._tick == 0:
-            self._progress(k / self._n)
+    def _report(self, k: int) -> bool:
+        if k % self._tick == 0:
+            self._progress(k / self._n)  # type: ignore[misc]  # set when this is bound
         return False
 
 
@@ -90,6 +95,10 @@ class StepCore:
     (that sample's sim time, s), ``cmd_time_s`` (its ``time_usec`` in s); ``answer_sample``: the newest
     sample any command answered, accepted or not (a lockstep clock's resume rule).
     """
+
+    __slots__ = ("plant", "sensor", "rate_hz", "period_s", "n_steps", "limit_rad", "rpm_lo", "rpm_hi", "down", "up",
+                 "hold", "max_age_s", "k", "steps_done", "status", "message", "accepted", "applied", "cmd_rpm",
+                 "cmd_new", "cmd_sample", "cmd_sample_t", "cmd_time_s", "answer_sample")
 
     def __init__(self, plant: Plant, sensor: Sensor, policy: CommandPolicy, rate_hz: float, n_steps: int,
                  limit_rad: float, hover_rpm: float, rpm_lo: float, rpm_hi: float,
@@ -148,6 +157,16 @@ class StepCore:
         self.cmd_time_s = usec_to_s(usec)
         return None
 
+    def take_now(self, t: float, rpm: Sequence[float]) -> None:
+        """A rotor command (rpm) answering this step's own sample at sim time ``t`` with no wire and no link
+        in between (in process, ideal link): it becomes the newest command, fresh by construction (no
+        controls to validate, age 0)."""
+        self.accepted += 1
+        self.cmd_rpm = rpm
+        self.cmd_new = True
+        self.cmd_sample = self.answer_sample = self.k
+        self.cmd_sample_t = self.cmd_time_s = t
+
     def run(self, source: CommandSource, clock: Clock) -> None:
         """Run the steps (module docstring); the outcome is ``status``, ``message``, ``steps_done``.
 
@@ -177,7 +196,8 @@ class StepCore:
                     due = down_pop(t)
                     if due:
                         deliver(k, t, due)
-                obtain(k, t)
+                if obtain is not None:
+                    obtain(k, t)
                 if up_pop is not None:
                     for payload in up_pop(t):
                         arrived(payload)
@@ -203,7 +223,7 @@ class StepCore:
                     if on_diverged is not None:
                         on_diverged(t_end, x)
                     break
-                if end_step(k):
+                if end_step is not None and end_step(k):
                     break
         except StopRun as exc:
             self.status, self.message = exc.status, exc.message
