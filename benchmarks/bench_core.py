@@ -34,10 +34,10 @@ sys.path.insert(0, {tree!r})
 from sitl.runner import resolve_spec, run_inprocess
 spec = resolve_spec({scenario!r}, {controller!r}, None, {overrides!r})
 run_inprocess(spec)  # warm-up: imports, caches
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 res = run_inprocess(spec)
-wall = time.perf_counter() - t0
-print(json.dumps({{"wall_s": wall, "steps": len(res.data["t"])}}))
+wall, cpu = time.perf_counter() - t0, time.process_time() - c0
+print(json.dumps({{"wall_s": wall, "cpu_s": cpu, "steps": len(res.data["t"])}}))
 """
 
 _MAVLINK = r"""
@@ -54,16 +54,17 @@ print(json.dumps({{"wall_s": v["loop_wall_s"], "steps": v["steps"]}}))
 """
 
 
-def _one(tree: Path, controller: str, overrides: dict | None) -> float:
-    """Wall seconds per step of one run in a fresh interpreter with ``tree`` first on the path: in process,
-    or (``overrides`` None) the MAVLink loop's flight-model step loop."""
+def _one(tree: Path, controller: str, overrides: dict | None) -> tuple[float, float]:
+    """Wall and CPU seconds per step of one run in a fresh interpreter with ``tree`` first on the path: in
+    process, or (``overrides`` None) the MAVLink loop's flight-model step loop (wall only: CPU is NaN). On a
+    shared machine the CPU time is the steadier of the two (it leaves out the waits for a core)."""
     if overrides is None:
         code = _MAVLINK.format(tree=str(tree), scenario=str(SCENARIO), controller=controller)
     else:
         code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tree)
     d = json.loads(out.stdout.strip().splitlines()[-1])
-    return d["wall_s"] / d["steps"]
+    return d["wall_s"] / d["steps"], d.get("cpu_s", float("nan")) / d["steps"]
 
 
 def main(argv: list[str] | None = None) -> int:
@@ -78,15 +79,17 @@ def main(argv: list[str] | None = None) -> int:
         cases["old"] = (args.old.resolve(), {})
         cases["old mavlink"] = (args.old.resolve(), None)
     best = {name: float("inf") for name in cases}
+    cpu = {name: float("inf") for name in cases}
     for _ in range(args.repeats):
         for name, (tree, overrides) in cases.items():
-            best[name] = min(best[name], _one(tree, args.controller, overrides))
+            w, c = _one(tree, args.controller, overrides)
+            best[name], cpu[name] = min(best[name], w), min(cpu[name], c)
     for name, v in best.items():
-        print(f"{name:12s} {v * 1e6:8.2f} us/step (best of {args.repeats})")
+        print(f"{name:12s} {v * 1e6:8.2f} us/step wall, {cpu[name] * 1e6:8.2f} CPU (best of {args.repeats})")
     if "old" in best:
-        print(f"new / old        {best['new'] / best['old']:.3f}   (in process)")
-        print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f}   (MAVLink flight-model loop)")
-    print(f"link / no link   {best['new+link'] / best['new']:.3f}")
+        print(f"new / old        {best['new'] / best['old']:.3f} wall, {cpu['new'] / cpu['old']:.3f} CPU   (in process)")
+        print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f} wall   (MAVLink flight-model loop)")
+    print(f"link / no link   {best['new+link'] / best['new']:.3f} wall, {cpu['new+link'] / cpu['new']:.3f} CPU")
     return 0
 
 

@@ -143,6 +143,15 @@ class CommandHold:
         self.rpm = rpm
         self.arrival_k = k
 
+    def take(self, k: int, rpm: Sequence[float]) -> Sequence[float]:
+        """:meth:`arrived` then :meth:`select` for step ``k`` in one call (the step loops' common case): a
+        command is fresh at the step it takes effect (the fresh window is >= 0 steps), so this is ``rpm``."""
+        self.rpm = rpm
+        self.arrival_k = k
+        self.state = _FRESH
+        self.state_steps[_FRESH] += 1
+        return rpm
+
     def select(self, k: int, t_s: float) -> Sequence[float]:
         """Rotor speeds (rpm) for step ``k`` at sim time ``t_s``; updates ``state``."""
         arrival_k = self.arrival_k

@@ -181,7 +181,7 @@ class StepCore:
         down_pop = self.down.pop_due if self.down is not None else None
         up_pop = self.up.pop_due if self.up is not None else None
         hold = self.hold
-        select = hold.select
+        select, take = hold.select, hold.take
         period = self.period_s
         limit = self.limit_rad
         x = plant.state  # then the state read for the divergence check of the step before
@@ -201,12 +201,13 @@ class StepCore:
                 if up_pop is not None:
                     for payload in up_pop(t):
                         arrived(payload)
+                state = hold.state
                 if self.cmd_new:
                     self.cmd_new = False
-                    hold.arrived(k, self.cmd_rpm)  # type: ignore[arg-type]
                     self.applied += 1
-                state = hold.state
-                rpm = select(k, t)
+                    rpm = take(k, self.cmd_rpm)  # type: ignore[arg-type]  # set with cmd_new; fresh at this step
+                else:
+                    rpm = select(k, t)
                 new_state = hold.state
                 if new_state is not state and transition is not None:
                     transition(t, state, new_state, hold.arrival_k)
