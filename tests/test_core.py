@@ -99,3 +99,20 @@ def test_set_policy_takes_effect_at_the_next_step_and_keeps_the_command_in_effec
     hold.arrived(6, cmd)
     assert hold.select(6, 0.06) == cmd and hold.state is StaleState.FRESH
     assert hold.state_steps[StaleState.FRESH] == 6 and hold.state_steps[StaleState.CUT] == 1
+
+
+@pytest.mark.parametrize("policy", ["hold", "hover", "cut"])
+def test_take_is_arrived_then_select(policy: str) -> None:
+    """The one-call path of the step loops leaves the hold exactly as arrived + select would, stale or not."""
+    a, b = _hold(policy, timeout_s=0.02), _hold(policy, timeout_s=0.02)
+    arrivals = {0: (5000.0,) * 4, 1: (5100.0,) * 4, 9: (5200.0,) * 4, 10: (5300.0,) * 4}
+    for k in range(15):
+        t = k / RATE
+        cmd = arrivals.get(k)
+        if cmd is None:
+            assert a.select(k, t) == b.select(k, t)
+        else:
+            a.arrived(k, cmd)
+            assert a.select(k, t) == b.take(k, cmd) == cmd
+        assert a.state is b.state and a.arrival_k == b.arrival_k and a.state_steps == b.state_steps
+    assert b.state_steps[StaleState.FRESH] < 15  # it went stale in between

@@ -98,3 +98,23 @@ def test_gain_overrides_apply_on_top_of_the_chosen_preset_and_are_recorded(tmp_p
     plain = run_scenario(REPO / "scenarios/paper/scenario1-nominal.yaml", controller="aismc:robust",
                          overrides={"duration_s": 0.5})
     assert plain.summary["gains"]["K"] != 5.0
+
+
+@pytest.mark.parametrize("controller", ["aismc", "pid", "aismc:printed"])  # the last one diverges
+def test_an_ideal_link_is_a_link_that_delays_nothing_the_loop_uses(controller):
+    """One core, two command sources: the ideal-link run (wire rounding on) equals the run through the
+    emulated link when only the HEARTBEAT is impaired, every column, the outcome and its message."""
+    from dataclasses import replace
+
+    from sitl.runner import run_inprocess
+
+    spec = resolve_spec(QUICK, controller, None, None)
+    link = replace(spec.link, down=spec.link.down.with_message("HEARTBEAT", latency_s=0.5))
+    ideal = run_inprocess(spec, wire_rounding=True)
+    linked = run_inprocess(replace(spec, link=link))
+    assert linked.summary["transport"] == "inprocess+link" and ideal.summary["transport"] == "inprocess+wire"
+    assert ideal.columns == linked.columns
+    for c in ideal.columns:
+        assert np.array_equal(ideal.data[c], linked.data[c]), c
+    assert (ideal.status, ideal.message) == (linked.status, linked.message)
+    assert np.all(ideal.data["stale_state"] == 0.0) and np.all(ideal.data["delivered"] == 1.0)

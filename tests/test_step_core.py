@@ -12,7 +12,7 @@ from pathlib import Path
 
 import pytest
 
-from mavlink_bridge.wire import s_to_usec, wire_controls
+from mavlink_bridge.wire import s_to_usec, wire_controls, wire_rotor_rpm
 from sitl.core import CommandPolicy, ExitStatus, StaleState
 from sitl.runner import build_plant, build_sensor, resolve_spec
 from sitl.step_core import SimClock, StepCore, StopRun
@@ -62,6 +62,33 @@ def test_a_command_answering_each_step_is_fresh_and_of_age_zero() -> None:
     assert core.status is ExitStatus.COMPLETED and core.steps_done == 50 == len(source.rows)
     assert all(state is StaleState.FRESH and age == 0.0 for _, age, state in source.rows)
     assert core.accepted == core.applied == 50
+
+
+def test_a_command_taken_at_once_is_the_same_as_one_accepted_for_its_own_step() -> None:
+    """take_now (in process, ideal link: rpm, no wire) and accept(current=True) decide alike."""
+    a, b = _core(steps=30), _core(steps=30)
+    rpm = wire_rotor_rpm(HOVER, a.rpm_lo, a.rpm_hi)  # what accept makes of the controls _Source sends
+
+    class _Now(_Source):
+        def publish(self, k: int, t: float, meas: object) -> float:
+            self.core.take_now(t, rpm)
+            return 1.0
+
+    src_a, src_b = _Source(a, HOVER), _Now(b, None)
+    a.run(src_a, SimClock(a.n_steps))
+    b.run(src_b, SimClock(b.n_steps))
+    assert src_a.rows == src_b.rows and a.plant.state == b.plant.state
+    assert b.accepted == b.applied == 30 and b.hold.state_steps[StaleState.FRESH] == 30
+    assert b.cmd_sample == b.answer_sample == 29 and b.cmd_sample_t == b.cmd_time_s == 29 * b.period_s
+
+
+def test_a_clock_phase_that_is_none_is_skipped_and_progress_is_reported() -> None:
+    seen: list[float] = []
+    core = _core(steps=200)
+    clock = SimClock(core.n_steps, seen.append)
+    assert clock.obtain is None and SimClock(10).end_step is None  # nothing to wait for, nothing to report
+    core.run(_Source(core, HOVER), clock)
+    assert core.steps_done == 200 and seen == [k / 200 for k in range(0, 200, 2)]
 
 
 def test_without_a_command_every_step_waits_at_hover_speed() -> None:
