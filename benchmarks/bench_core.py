@@ -83,9 +83,12 @@ def main(argv: list[str] | None = None) -> int:
     for _ in range(args.repeats):
         for name, (tree, overrides) in cases.items():
             w, c = _one(tree, args.controller, overrides)
-            best[name], cpu[name] = min(best[name], w), min(cpu[name], c)
+            best[name] = min(best[name], w)
+            if c == c:  # not NaN
+                cpu[name] = min(cpu[name], c)
     for name, v in best.items():
-        print(f"{name:12s} {v * 1e6:8.2f} us/step wall, {cpu[name] * 1e6:8.2f} CPU (best of {args.repeats})")
+        c = f", {cpu[name] * 1e6:8.2f} CPU" if cpu[name] < float("inf") else ""  # MAVLink: wall only
+        print(f"{name:12s} {v * 1e6:8.2f} us/step wall{c} (best of {args.repeats})")
     if "old" in best:
         print(f"new / old        {best['new'] / best['old']:.3f} wall, {cpu['new'] / cpu['old']:.3f} CPU   (in process)")
         print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f} wall   (MAVLink flight-model loop)")

@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
 Contract: pure bookkeeping over simulated time, no sockets and no clocks. The step core every transport runs
-(:class:`sitl.step_core.StepCore`: the flight-model process and the in-process loop with a link) decides
+(:class:`sitl.step_core.StepCore`: the flight-model process and every in-process run) decides
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is

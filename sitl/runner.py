@@ -2,7 +2,10 @@
 
 ``run_inprocess`` is the in-process transport of :func:`aismc_sitl.run_scenario`. The loop is sampled in
 simulated time: at every control instant ``t_k = k / control_rate_hz`` the sensor measures the plant,
-the control stack computes rotor speeds, and the plant integrates to ``t_{k+1}`` with them held.
+the control stack computes rotor speeds, and the plant integrates to ``t_{k+1}`` with them held. The
+step is :class:`sitl.step_core.StepCore`, the flight-model process's too: the control stack is its
+command source (over an ideal link answering each sample at once, over an emulated one behind the
+companion's sample policy) and :class:`~sitl.step_core.SimClock` its clock.
 """
 
 from __future__ import annotations
