@@ -1,7 +1,7 @@
 """The sim-time step semantics every transport shares: command policy, stale states, divergence.
 
 Contract: pure bookkeeping over simulated time, no sockets and no clocks. The step core every transport runs
-(:class:`sitl.step_core.StepCore`: the flight-model process and the in-process loop with a link) decides
+(:class:`sitl.step_core.StepCore`: the flight-model process and every in-process run) decides
 with these objects, per step ``k`` (``t_k = k / rate``):
 
 * which rotor speeds a step applies (:class:`CommandHold`: the newest accepted command while it is
@@ -56,6 +56,9 @@ class StaleState(enum.IntEnum):
 
 
 _POLICY_STATE = {"hold": StaleState.HOLD, "hover": StaleState.HOVER, "cut": StaleState.CUT}
+# The members as module constants for the per-step code: reading ``StaleState.FRESH`` goes through the
+# enum class's attribute machinery each time (hundreds of ns on CPython 3.11), a global is a dict read.
+_FRESH, _HOLD, _CUT, _WAITING = StaleState.FRESH, StaleState.HOLD, StaleState.CUT, StaleState.WAITING
 
 
 @dataclass(frozen=True)
@@ -140,21 +143,31 @@ class CommandHold:
         self.rpm = rpm
         self.arrival_k = k
 
+    def take(self, k: int, rpm: Sequence[float]) -> Sequence[float]:
+        """:meth:`arrived` then :meth:`select` for step ``k`` in one call (the step loops' common case): a
+        command is fresh at the step it takes effect (the fresh window is >= 0 steps), so this is ``rpm``."""
+        self.rpm = rpm
+        self.arrival_k = k
+        self.state = _FRESH
+        self.state_steps[_FRESH] += 1
+        return rpm
+
     def select(self, k: int, t_s: float) -> Sequence[float]:
         """Rotor speeds (rpm) for step ``k`` at sim time ``t_s``; updates ``state``."""
-        if self.arrival_k < 0:
-            new = StaleState.WAITING
+        arrival_k = self.arrival_k
+        if arrival_k < 0:
+            new = _WAITING
             rpm: Sequence[float] = self._hover4
-        elif k - self.arrival_k <= self._limit:
-            new = StaleState.FRESH
+        elif k - arrival_k <= self._limit:
+            new = _FRESH
             rpm = self.rpm  # type: ignore[assignment]
         else:
             new = self._policy_state
-            if self.state is StaleState.FRESH:
+            if self.state is _FRESH:
                 self.stale_since_s = t_s
-            if new is StaleState.HOLD:
+            if new is _HOLD:
                 rpm = self.rpm  # type: ignore[assignment]
-            elif new is StaleState.CUT:
+            elif new is _CUT:
                 rpm = self._cut4
             else:
                 c = self.rpm
