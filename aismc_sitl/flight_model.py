@@ -283,7 +283,7 @@ class _Server:
         self.lateness_s = array("d")  # realtime: how late each step after the first was released, s
         self.wall_start = 0.0
         self.cpu_start = 0.0
-        self.progress: Callable[[float, int], None] | None = None
+        self.progress: Callable[[float, int], object] | None = None
         self.wall_run_start: float | None = None
         self.loop_wall_s: float | None = None  # wall time of the step loop alone (no start-up, no final flush)
         self.loop_cpu_s: float | None = None  # this process's CPU time in it
@@ -438,8 +438,8 @@ class _Server:
             if ep.wait(min(deadline, self._hb_wall_next, now + MAX_WAIT_SLICE_S) - now):  # a signal: soon
                 self._handle(ep.poll(True))
 
-    def run(self, ready: Callable[[dict], None] | None,
-            progress: Callable[[float, int], None] | None = None) -> ServerResult:
+    def run(self, ready: Callable[[dict], object] | None,
+            progress: Callable[[float, int], object] | None = None) -> ServerResult:
         o = self.o
         self.wall_start = time.monotonic()
         self.cpu_start = time.process_time()
@@ -757,8 +757,8 @@ class _Server:
 def serve(
     spec: ScenarioSpec,
     options: ServerOptions,
-    ready: Callable[[dict], None] | None = None,
-    progress: Callable[[float, int], None] | None = None,
+    ready: Callable[[dict], object] | None = None,
+    progress: Callable[[float, int], object] | None = None,
 ) -> ServerResult:
     """Run the flight model of ``spec`` behind a MAVLink endpoint until the scenario ends.
 

@@ -346,7 +346,7 @@ def run_point(point: Point) -> dict[str, Any]:
 
 def _finish_row(row: dict[str, Any], point: Point) -> dict[str, Any]:
     """Complete ``row`` to every column of ``sweep.csv`` (metrics None where unknown) and the replay fields."""
-    full = {"id": point.id}
+    full: dict[str, Any] = {"id": point.id}
     for path, value in point.axis_values:
         full[_axis_column(path)] = value
     full.update(controller=point.controller_label, seed=point.seed, status="crashed", reason="")
@@ -555,10 +555,7 @@ def _deadline(f: _Flight) -> float:
 def _new_pool(workers: int) -> cf.ProcessPoolExecutor:
     """Workers forked from this process where that is safe (:func:`aismc_sitl.children.fork_is_safe`: they start
     in milliseconds with everything imported), else spawned (a fresh interpreter each)."""
-    if fork_is_safe():
-        context = multiprocessing.get_context("fork")
-    else:
-        context = multiprocessing.get_context("spawn")
+    context: multiprocessing.context.BaseContext = multiprocessing.get_context("fork" if fork_is_safe() else "spawn")
     return cf.ProcessPoolExecutor(max_workers=workers, mp_context=context, initializer=_worker_init)
 
 

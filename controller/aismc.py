@@ -99,10 +99,11 @@ class AISMCGains:
             value = getattr(self, name)
             if isinstance(value, str) and value != AUTO:
                 raise ValueError(f"{name}: expected numbers or 'auto', got {value!r}")
-        if self.theta_min is not None and self.theta_max is not None and self.theta_min != AUTO:
-            _check_vec("theta_min", self.theta_min, 5, allow_zero=True, allow_negative=True)
-            _check_vec("theta_max", self.theta_max, 5, allow_zero=True)
-            if any(lo > hi for lo, hi in zip(self.theta_min, self.theta_max)):
+        tmin, tmax = self.theta_min, self.theta_max
+        if tmin is not None and tmax is not None and not isinstance(tmin, str) and not isinstance(tmax, str):
+            _check_vec("theta_min", tmin, 5, allow_zero=True, allow_negative=True)
+            _check_vec("theta_max", tmax, 5, allow_zero=True)
+            if any(lo > hi for lo, hi in zip(tmin, tmax)):
                 raise ValueError(f"theta_min must not exceed theta_max, got {self.theta_min} > {self.theta_max}")
         if self.switching not in ("sign", "sat"):
             raise ValueError(f"switching: expected 'sign' or 'sat', got {self.switching!r}")
@@ -132,7 +133,7 @@ class _Axis:
     """State and law of one channel. Attributes are the named states that ``telemetry`` exposes."""
 
     __slots__ = (
-        "l1", "l2", "c", "a", "K", "inertia", "eps", "dz", "gamma", "theta_init", "tmin", "tmax", "leak",
+        "l1", "l2", "c", "a", "K", "inertia", "eps", "dz", "gamma", "theta_init", "bounds", "leak",
         "use_sat", "printed", "wrap", "model_accel", "accel_wc",
         "beta_e_dot", "beta_e", "gamma3_a", "gamma4_a",
         "u", "v", "theta", "int_e", "e0", "e_prev", "started", "sigma", "s", "rate_prev", "accel_f",
@@ -159,7 +160,8 @@ class _Axis:
         self.dz = p.dead_zone
         self.gamma = p.gamma
         self.theta_init = p.theta_init
-        self.tmin, self.tmax = p.theta_min, p.theta_max
+        # projection bounds (Theta_min, Theta_max), or None: unbounded
+        self.bounds = None if p.theta_min is None or p.theta_max is None else (p.theta_min, p.theta_max)
         self.leak = p.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
@@ -287,8 +289,9 @@ class _Axis:
             n2 = th2 + r2 * dt
             n3 = th3 + r3 * dt
             n4 = th4 + r4 * dt
-            if self.tmin is not None:
-                lo, hi = self.tmin, self.tmax
+            bounds = self.bounds
+            if bounds is not None:
+                lo, hi = bounds
                 n0 = lo[0] if n0 < lo[0] else hi[0] if n0 > hi[0] else n0
                 n1 = lo[1] if n1 < lo[1] else hi[1] if n1 > hi[1] else n1
                 n2 = lo[2] if n2 < lo[2] else hi[2] if n2 > hi[2] else n2
@@ -325,7 +328,7 @@ class AISMC:
 
     def __init__(self, gains: AISMCGains, inertia_kg_m2: Vec3, vehicle: VehicleInfo | None = None):
         self.gains = gains
-        self.inertia = tuple(float(j) for j in inertia_kg_m2)
+        self.inertia: Vec3 = (float(inertia_kg_m2[0]), float(inertia_kg_m2[1]), float(inertia_kg_m2[2]))
         self._max_dt = gains.max_dt_s
         self._vehicle = vehicle  # kept for set_gains: 'auto' fields are derived from it
         params, self.derived = axis_params(gains, self.inertia, vehicle)

@@ -149,7 +149,9 @@ def axis_params(
             f"{auto[0]}: 'auto' needs the vehicle's torque authority and sensor noise "
             "(make_controller(..., vehicle=VehicleInfo)); give numbers instead to build it without them"
         )
-    derived_axes = [_derive_axis(gains, i, inertia_kg_m2[i], vehicle) if auto else {} for i in range(3)]
+    derived_axes = [
+        _derive_axis(gains, i, inertia_kg_m2[i], vehicle) if auto and vehicle is not None else {} for i in range(3)
+    ]
     params = []
     for i in range(3):
         def pick(name: str, per_axis: bool) -> Any:

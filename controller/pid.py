@@ -91,7 +91,8 @@ class PID:
             out_i[i] = g.ki[i] * self.integral[i]
             out_d[i] = g.kd[i] * e_dot
             u[i] = out_p[i] + out_i[i] + out_d[i]
-        self.components = {"p": tuple(out_p), "i": tuple(out_i), "d": tuple(out_d)}
+        self.components = {"p": (out_p[0], out_p[1], out_p[2]), "i": (out_i[0], out_i[1], out_i[2]),
+                           "d": (out_d[0], out_d[1], out_d[2])}
         self._last = Torque(*u)
         return self._last
 

@@ -20,7 +20,7 @@ from __future__ import annotations
 
 import math
 import numbers
-from dataclasses import dataclass
+from dataclasses import dataclass, field
 from typing import Protocol, runtime_checkable
 
 from .kinematics import unwrap_near
@@ -253,6 +253,8 @@ class Sum:
     """
 
     terms: tuple = ()
+    # Set by __post_init__: the smooth steps' precomputed rows, or None when any term is not a SmoothStep.
+    _smooth: tuple | None = field(default=None, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
         if isinstance(self.terms, (list, tuple)):

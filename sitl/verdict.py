@@ -26,7 +26,7 @@ from __future__ import annotations
 
 import math
 import re
-from typing import Any, Mapping
+from typing import Any, Callable, Mapping
 
 import numpy as np
 
@@ -338,7 +338,8 @@ def _estimate_entries(run: _Run, c: EstimateCriterion, window: tuple[float, floa
     return out
 
 
-_CHECKS = {
+# Each check kind's entries: (run, criterion, window, prefix) -> entries.
+_CHECKS: dict[type, Callable[[_Run, Any, tuple[float, float], str], list[dict[str, Any]]]] = {
     TrackingCriterion: _tracking,
     SettlingCriterion: _settling_entries,
     ChatteringCriterion: _chattering_entries,

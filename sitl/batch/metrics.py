@@ -13,6 +13,7 @@ relative). The verdict is :mod:`sitl.batch.verdict`.
 from __future__ import annotations
 
 import math
+from typing import Any
 
 import numpy as np
 
@@ -58,7 +59,7 @@ class MetricAccumulator:
         """Row ``k`` for the vehicles in ``rows`` (every one of them has logged rows 0..k-1): true state
         ``(6, N)``, reference angles ``(3, 1)`` or ``(3, N)``, torque ``(3, N)`` and saturation flags."""
         every = bool(rows.all())
-        m = True if every else rows[None, :]
+        m: Any = True if every else rows[None, :]  # True (every vehicle) or a (1, N) mask
         with np.errstate(invalid="ignore", over="ignore"):
             err = x[:3] - ref_angle
             err[2] = wrap_error(err[2])

@@ -316,6 +316,7 @@ class BatchPlant:
                     else:
                         dm = dist.torque(t + 0.5 * h)
                         d1 = dist.torque(t + h)
+                        assert dm is not None and d1 is not None  # a disturbance acts at every time or none
                         u0 = (u[0] + d0[0], u[1] + d0[1], u[2] + d0[2])
                         um = (u[0] + dm[0], u[1] + dm[1], u[2] + dm[2])
                         u1 = (u[0] + d1[0], u[1] + d1[1], u[2] + d1[2])
@@ -323,8 +324,10 @@ class BatchPlant:
                     self.rpm = c
                 else:
                     w = self.rpm if stuck is None else np.where(np.isnan(stuck), self.rpm, c)
-                    decay_end = np.exp(-h / self.tau)
-                    decay_mid = np.exp(-0.5 * h / self.tau)
+                    tau = self.tau
+                    assert tau is not None  # set whenever the rotors lag
+                    decay_end = np.exp(-h / tau)
+                    decay_mid = np.exp(-0.5 * h / tau)
                     wm = c + (w - c) * decay_mid
                     w1 = c + (w - c) * decay_end
                     u0 = self._rotor_torque(b_eff, d_eff, w)
@@ -334,6 +337,7 @@ class BatchPlant:
                     if d0 is not None:
                         dm = dist.torque(t + 0.5 * h)
                         d1 = dist.torque(t + h)
+                        assert dm is not None and d1 is not None
                         u0 = (u0[0] + d0[0], u0[1] + d0[1], u0[2] + d0[2])
                         um = (um[0] + dm[0], um[1] + dm[1], um[2] + dm[2])
                         u1 = (u1[0] + d1[0], u1[1] + d1[1], u1[2] + d1[2])
