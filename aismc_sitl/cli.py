@@ -202,7 +202,7 @@ def build_parser() -> argparse.ArgumentParser:
 
     p = sub.add_parser("run", help="run one scenario", formatter_class=fmt)
     p.add_argument("scenario", help="scenario YAML file or built-in name (see `aismc-sitl scenarios`)")
-    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, smc, smc_bl, stsmc); default: the scenario's")
+    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, px4:scaled, smc, smc_bl, stsmc); default: the scenario's")
     p.add_argument("--out", help="output folder (default: runs/<scenario file stem>)")
     p.add_argument("--seed", type=int, help="replace the scenario's seed")
     p.add_argument("--set", action="append", metavar="PATH=VALUE",

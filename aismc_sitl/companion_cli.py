@@ -42,7 +42,7 @@ def _add_arguments(p: argparse.ArgumentParser) -> None:
                         "the built-in vehicle paper-quad with the aismc controller")
     p.add_argument("--connect", required=True, metavar="URL",
                    help="pymavlink connection string of the vehicle link, e.g. udpout:127.0.0.1:14560")
-    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, smc, smc_bl, stsmc); default: the scenario's")
+    p.add_argument("--controller", help="NAME or NAME:PRESET (aismc, aismc:robust, pid, px4, px4:scaled, smc, smc_bl, stsmc); default: the scenario's")
     p.add_argument("--seed", type=int, help="replace the scenario's seed")
     p.add_argument("--set", action="append", metavar="PATH=VALUE",
                    help="override a scenario field before validation (YAML value); repeatable")

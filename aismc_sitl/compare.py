@@ -21,7 +21,7 @@ from .plots import have_matplotlib, plot_scenario
 
 __all__ = ["compare", "scenario_files", "format_table_ii", "format_details", "DEFAULT_CONTROLLERS"]
 
-DEFAULT_CONTROLLERS = ("aismc", "aismc:robust", "pid", "px4", "smc", "smc_bl", "stsmc")  # the paper's and the baselines
+DEFAULT_CONTROLLERS = ("aismc", "aismc:robust", "pid", "px4", "px4:scaled", "smc", "smc_bl", "stsmc")  # the paper's and the baselines
 
 
 def scenario_files(path: str | Path) -> list[Path]:

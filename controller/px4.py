@@ -28,14 +28,18 @@ default yaw loop a 0.46 rad/s rate pole.)
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from dataclasses import dataclass
 
 from .authority import VehicleInfo
+from .px4_scaling import REFERENCE_AIRFRAMES, rate_gain_scale
 from .kinematics import body_rates, wrap_pi
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
-__all__ = ["PX4Gains", "PX4"]
+__all__ = ["PX4Gains", "PX4", "NO_REFERENCE", "effective_gains"]
+
+NO_REFERENCE = "none"
 
 Vec3 = tuple[float, float, float]
 _TELEMETRY_KEYS = ("rate_sp_p", "rate_sp_q", "rate_sp_r", "integral_roll", "integral_pitch", "integral_yaw")
@@ -57,6 +61,7 @@ class PX4Gains:
     dgyro_cutoff_hz: float  # IMU_DGYRO_CUTOFF: low-pass of the rate derivative for the D term
     yaw_torque_cutoff_hz: float  # MC_YAW_TQ_CUTOFF: low-pass of the yaw torque (0 = none)
     max_dt_s: float  # longer sample gaps are integrated as this long
+    reference_airframe: str  # 'none': rate gains as given; 'x500': PX4's x500 values, carried over (scaled)
 
     def __post_init__(self) -> None:
         for name in ("angle_p", "rate_max_deg_s", "rate_p", "rate_i", "rate_d", "rate_ff", "rate_k", "int_lim"):
@@ -71,10 +76,34 @@ class PX4Gains:
                 raise ValueError(f"{name}: expected a positive number, got {v!r}")
         if not (math.isfinite(self.yaw_torque_cutoff_hz) and self.yaw_torque_cutoff_hz >= 0.0):
             raise ValueError(f"yaw_torque_cutoff_hz: expected a number >= 0, got {self.yaw_torque_cutoff_hz!r}")
+        if self.reference_airframe != NO_REFERENCE and self.reference_airframe not in REFERENCE_AIRFRAMES:
+            raise ValueError(f"reference_airframe: expected one of {[NO_REFERENCE, *REFERENCE_AIRFRAMES]}, "
+                             f"got {self.reference_airframe!r}")
+
+
+_SCALED_FIELDS = ("rate_p", "rate_i", "rate_d", "rate_ff")
+
+
+def effective_gains(gains: PX4Gains, unit_torque_nm: Vec3, inertia_kg_m2: Vec3 | None) -> tuple[PX4Gains, dict]:
+    """The gains the cascade runs with, and a record ``{field: per-axis values}`` of what was scaled.
+
+    With ``reference_airframe`` ``'none'`` these are ``gains``; otherwise ``rate_p``, ``rate_i``,
+    ``rate_d`` and ``rate_ff`` are multiplied per axis by
+    :func:`controller.px4_scaling.rate_gain_scale` (the reference's rate-loop dynamics kept on this
+    vehicle, ``inertia_kg_m2`` its nominal inertia) and the record holds them and the factor.
+    """
+    if gains.reference_airframe == NO_REFERENCE:
+        return gains, {}
+    if inertia_kg_m2 is None:
+        raise ValueError("reference_airframe: scaling PX4's gains needs the nominal inertia")
+    scale = rate_gain_scale(REFERENCE_AIRFRAMES[gains.reference_airframe], unit_torque_nm, inertia_kg_m2)
+    scaled = {name: tuple(v * k for v, k in zip(getattr(gains, name), scale)) for name in _SCALED_FIELDS}
+    return dataclasses.replace(gains, reference_airframe=NO_REFERENCE, **scaled), {"rate_scale": scale, **scaled}
 
 
 class PX4:
-    """The cascade of the module docstring on three axes; needs the vehicle's PX4 unit torque."""
+    """The cascade of the module docstring on three axes; needs the vehicle's PX4 unit torque (and its
+    nominal inertia when the gains name a ``reference_airframe``)."""
 
     name = "px4"
 
@@ -83,12 +112,18 @@ class PX4:
             raise ValueError("px4: needs the vehicle's torque per unit of PX4's normalised torque "
                              "(make_controller(..., vehicle=...)): its gains are normalised to it")
         self.unit_torque_nm = tuple(float(t) for t in vehicle.px4_unit_torque_nm)
+        self.inertia = None if inertia_kg_m2 is None else tuple(float(j) for j in inertia_kg_m2)
         self.set_gains(gains)
         self.reset()
 
     def set_gains(self, gains: PX4Gains) -> None:
-        """Use ``gains`` from the next update on (live tuning); the integrals and filters carry over."""
+        """Use ``gains`` from the next update on (live tuning); the integrals and filters carry over.
+
+        ``gains`` are kept as given (a scaled preset's stay PX4's reference values); :attr:`run_gains` are
+        what the cascade uses and :attr:`derived` what scaling made of them (:func:`effective_gains`).
+        """
         self.gains = gains
+        self.run_gains, self.derived = effective_gains(gains, self.unit_torque_nm, self.inertia)  # type: ignore[arg-type]
         self._rate_max = tuple(math.radians(r) for r in gains.rate_max_deg_s)
         self._att = math.radians(gains.integrator_attenuation_deg_s)
 
@@ -112,7 +147,7 @@ class PX4:
                 return self._last
             dt = min(dt, self.gains.max_dt_s)
         self._t_prev = t_s
-        g = self.gains
+        g = self.run_gains
         roll, pitch, yaw, p, q, r = meas
         e = (ref.roll.angle - roll, ref.pitch.angle - pitch, wrap_pi(ref.yaw.angle - yaw))
         euler_sp = [g.angle_p[i] * e[i] + ref[i].rate for i in range(3)]

@@ -26,3 +26,27 @@ presets:
     dgyro_cutoff_hz: 30.0                  # IMU_DGYRO_CUTOFF (the D term's rate derivative)
     yaw_torque_cutoff_hz: 2.0              # MC_YAW_TQ_CUTOFF
     max_dt_s: 0.1                          # ours: longer sample gaps are integrated as 0.1 s
+    reference_airframe: none               # the rate gains are normalised to this vehicle's unit as given
+  # The same PX4 defaults, carried over from the airframe they are set for (the x500 of PX4's Gazebo SITL)
+  # by keeping their closed-loop rate dynamics: at build time the rate P, I, D and FF are multiplied per
+  # axis by (unit_x500 / J_x500) / (unit / J) (controller/px4_scaling.py, whose docstring has the
+  # derivation and the x500's constants with their sources), so rate_p * unit / J is what it is on the
+  # x500: roll/pitch rate pole 38 rad/s, yaw 3.6 rad/s. With Table I's vehicle the factors are 4.30, 4.47,
+  # 2.34 (MC_ROLLRATE_P 0.15 -> 0.646, MC_YAWRATE_P 0.2 -> 0.468); summary.json records them
+  # (controller_derived). Angle P, rate limits, integrator and output limits (fractions of the normalised
+  # range) and the filters are PX4's, unchanged. Numbers here are PX4's x500 values: a --set on rate_p is
+  # scaled too. Not tuned to this vehicle or to any scenario.
+  scaled:
+    angle_p: [6.5, 6.5, 2.8]
+    rate_max_deg_s: [220.0, 220.0, 200.0]
+    rate_p: [0.15, 0.15, 0.2]
+    rate_i: [0.2, 0.2, 0.1]
+    rate_d: [0.003, 0.003, 0.0]
+    rate_ff: [0.0, 0.0, 0.0]
+    rate_k: [1.0, 1.0, 1.0]
+    int_lim: [0.3, 0.3, 0.3]
+    integrator_attenuation_deg_s: 400.0
+    dgyro_cutoff_hz: 30.0
+    yaw_torque_cutoff_hz: 2.0
+    max_dt_s: 0.1
+    reference_airframe: x500               # PX4's SITL x500 (controller/px4_scaling.py, X500)

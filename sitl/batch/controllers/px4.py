@@ -11,18 +11,19 @@ import numpy as np
 from controller.px4 import PX4Gains
 
 from .aismc import _wrap_row
-from .base import SampleClock, gains_of, stack_vec
+from .base import SampleClock, stack_vec
 
 __all__ = ["BatchPX4"]
 
 
 class BatchPX4:
-    """N PX4-style attitude controllers; the unit torque is each scalar controller's."""
+    """N PX4-style attitude controllers; the unit torque and the gains run (scaled from a reference
+    airframe where the preset names one) are each scalar controller's."""
 
     name = "px4"
 
     def __init__(self, controllers: Sequence[Any], inertia: np.ndarray):
-        gains: Sequence[PX4Gains] = gains_of(controllers)
+        gains: Sequence[PX4Gains] = [c.run_gains for c in controllers]
         n = len(gains)
         self.angle_p = stack_vec(gains, "angle_p")
         self.rate_max = np.radians(stack_vec(gains, "rate_max_deg_s"))
