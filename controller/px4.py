@@ -24,6 +24,11 @@ vehicle), ``torque_n`` clamped to [-1, 1] (the output limit), so a default means
 it means on a PX4 vehicle with these rotors. (An earlier version took the torque authority at hover,
 2.68 / 0.323 N m, as the unit: 2.3x too little on roll and pitch and 3.3x on yaw, which made PX4's
 default yaw loop a 0.46 rad/s rate pole.)
+
+Reference airframe. With ``reference_airframe: x500`` the gains are PX4's values as on the x500 of PX4's
+SITL: the rate P, I, D and FF run multiplied per axis by :func:`controller.px4_scaling.rate_gain_scale`,
+so ``rate_p * unit / J`` (and I, D, FF likewise) is what it is on the x500 (:func:`effective_gains`;
+``gains`` stays as given, :attr:`PX4.run_gains` is what runs, :attr:`PX4.derived` records the scaling).
 """
 
 from __future__ import annotations
