@@ -89,7 +89,9 @@ class PX4Gains:
 _SCALED_FIELDS = ("rate_p", "rate_i", "rate_d", "rate_ff")
 
 
-def effective_gains(gains: PX4Gains, unit_torque_nm: Vec3, inertia_kg_m2: Vec3 | None) -> tuple[PX4Gains, dict]:
+def effective_gains(
+    gains: PX4Gains, unit_torque_nm: Vec3, inertia_kg_m2: Vec3 | None
+) -> tuple[PX4Gains, dict[str, Vec3]]:
     """The gains the cascade runs with, and a record ``{field: per-axis values}`` of what was scaled.
 
     With ``reference_airframe`` ``'none'`` these are ``gains``; otherwise ``rate_p``, ``rate_i``,
@@ -102,8 +104,12 @@ def effective_gains(gains: PX4Gains, unit_torque_nm: Vec3, inertia_kg_m2: Vec3 |
     if inertia_kg_m2 is None:
         raise ValueError("reference_airframe: scaling PX4's gains needs the nominal inertia")
     scale = rate_gain_scale(REFERENCE_AIRFRAMES[gains.reference_airframe], unit_torque_nm, inertia_kg_m2)
-    scaled = {name: tuple(v * k for v, k in zip(getattr(gains, name), scale)) for name in _SCALED_FIELDS}
-    return dataclasses.replace(gains, reference_airframe=NO_REFERENCE, **scaled), {"rate_scale": scale, **scaled}
+    scaled: dict[str, Vec3] = {
+        name: tuple(v * k for v, k in zip(getattr(gains, name), scale)) for name in _SCALED_FIELDS  # type: ignore[misc]
+    }
+    run = dataclasses.replace(gains, reference_airframe=NO_REFERENCE, rate_p=scaled["rate_p"], rate_i=scaled["rate_i"],
+                              rate_d=scaled["rate_d"], rate_ff=scaled["rate_ff"])
+    return run, {"rate_scale": scale, **scaled}
 
 
 class PX4:
