@@ -163,7 +163,9 @@ class PX4:
         e = (ref.roll.angle - roll, ref.pitch.angle - pitch, wrap_pi(ref.yaw.angle - yaw))
         euler_sp = [g.angle_p[i] * e[i] + ref[i].rate for i in range(3)]
         sp = body_rates(roll, pitch, *euler_sp)
-        rate_sp = tuple(min(max(sp[i], -self._rate_max[i]), self._rate_max[i]) for i in range(3))
+        rmax = self._rate_max
+        rate_sp = (min(max(sp[0], -rmax[0]), rmax[0]), min(max(sp[1], -rmax[1]), rmax[1]),
+                   min(max(sp[2], -rmax[2]), rmax[2]))
         self.rate_sp = rate_sp
         rates = (p, q, r)
         if self._rate_prev is not None and dt > 0.0:
