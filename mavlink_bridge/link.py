@@ -96,6 +96,7 @@ _SLOT_JITTER, _SLOT_REORDER, _SLOT_DUPLICATE, _SLOT_COPY_JITTER = 1, 2, 3, 4  # 
 #: The stream of each direction (vehicle -> companion is down, companion -> vehicle is up).
 LINK_STREAMS = {"down": STREAM_LINK_DOWN, "up": STREAM_LINK_UP}
 _BLOCK_MESSAGES = 256  # ordinals whose uniforms are drawn at once (about 0.1 us a message)
+_LOSS_BLOCK = _BLOCK_MESSAGES * LINK_WIDTH  # ordinals whose loss draws a delay-only direction draws at once
 _PARETO_MAX_US = 2.0**62  # the batch's bound on a Pareto draw (us): past it, 146 000 years
 
 # --------------------------------------------------------------------------------------------------
@@ -132,6 +133,14 @@ def _fifo_delivery(spec: DirectionSpec) -> bool:
     if not spec.per_message:
         return spec.jitter.is_none or spec.in_order
     return all(c.jitter.is_none for c in channels) and len({_us(c.latency_s) for c in channels}) == 1
+
+
+def _delay_only(spec: DirectionSpec) -> bool:
+    """True when a direction has one channel (no ``per_message``), no serial line and no jitter,
+    reordering, duplication or outage: every message is lost or delivered ``latency`` after it was offered,
+    so only the loss draw (slot 0) of each ordinal is ever read."""
+    return (not spec.per_message and spec.baud is None and spec.jitter.is_none and spec.reorder_p == 0.0
+            and spec.duplicate_p == 0.0 and not spec.outages)
 
 
 def _jitter_sampler(jitter: JitterSpec) -> Callable[[float], int] | None:
@@ -327,6 +336,13 @@ class LinkDirection:
         self._rec_deliver = array("q")  # first delivery of any copy, us; -1 = lost
         self._rec_type = array("q")
         self._folded: dict[int, _Folded] | None = None  # after fold_record(): type index (-1: all) -> _Folded
+        if _delay_only(spec):
+            # One channel that only delays by its fixed latency and may lose: the loss fates are drawn a
+            # block at a time (slot 0 only: the other slots are never read) and submit is the short path.
+            self._latency_us = self._base.latency_us
+            self._lost: list[bool] = []  # the loss fate of ordinals _block0 .. _block0 + len - 1
+            self._lost_code = _LOST_BURST if self._base.loss_kind == _LOSS_GE else _LOST_RANDOM
+            self.submit = self._submit_delay_only  # type: ignore[method-assign]
 
     # ---------------------------------------------------------------------------------------------
 
@@ -343,6 +359,76 @@ class LinkDirection:
             self._rec_submit.append(t_us)
             self._rec_deliver.append(deliver_us)
             self._rec_type.append(index)
+
+    def _draw_losses(self, ordinal: int) -> None:
+        """The loss fates of ordinals ``ordinal .. ordinal + _LOSS_BLOCK - 1`` of a delay-only direction:
+        their slot-0 uniforms (one numpy call, the counters :meth:`_draw_block` would draw there) run
+        through the channel's loss model exactly as :meth:`submit` runs them one by one."""
+        channel = self._base
+        self._block0 = ordinal
+        kind = channel.loss_kind
+        if kind == _LOSS_NONE:
+            self._lost = [False] * _LOSS_BLOCK
+            return
+        start = ordinal * LINK_WIDTH
+        ctr = np.arange(start, start + _LOSS_BLOCK * LINK_WIDTH, LINK_WIDTH, dtype=np.uint64)
+        u = uniform_array(self.seed, self.stream, ctr)
+        if kind == _LOSS_BERNOULLI:
+            self._lost = (u < channel.rate).tolist()  # IEEE comparison: the same as Python's on each float
+            return
+        lost = []
+        bad, started = channel.bad, channel.started
+        rate, p_bg, p_gb = channel.rate, channel.p_bg, channel.p_gb
+        for g in u.tolist():  # the Gilbert-Elliott chain, as in submit
+            if not started:
+                started = True
+                bad = g < rate  # stationary start
+            elif bad:
+                bad = not (g < p_bg)
+            else:
+                bad = g < p_gb
+            lost.append(bad)
+        channel.bad, channel.started = bad, started
+        self._lost = lost
+
+    def _submit_delay_only(self, t_s: float, data: Any, msg_type: str, size: int = -1) -> float | None:
+        """:meth:`submit` of a delay-only direction (:func:`_delay_only`): the same fates, counters and
+        record, by a shorter path."""
+        t_us = round(t_s * _US_PER_S)
+        if t_us < self._last_submit_us:
+            self._decreasing(t_s)
+        self._last_submit_us = t_us
+        index = self._type_index.get(msg_type)
+        if index is None:
+            index = self._add_type(msg_type)
+        counts = self._counts[index]
+        counts[_OFFERED] += 1
+        ordinal = self._ordinal
+        self._ordinal = ordinal + 1
+        i = ordinal - self._block0
+        lost = self._lost
+        if i >= len(lost):
+            self._draw_losses(ordinal)
+            lost = self._lost
+            i = 0
+        if lost[i]:
+            counts[self._lost_code] += 1
+            deliver_us = -1
+        else:
+            # Fixed latency, times that never decrease: in submission order, and in order (in_order or not).
+            deliver_us = t_us + self._latency_us
+            self._ready.append((deliver_us, data, index))
+        if self._record:
+            self._rec_submit.append(t_us)
+            self._rec_deliver.append(deliver_us)
+            self._rec_type.append(index)
+        return None if deliver_us < 0 else deliver_us / _US_PER_S
+
+    def _decreasing(self, t_s: float) -> None:
+        raise ValueError(
+            f"t_s {t_s!r} is earlier than the previous submit ({self._last_submit_us / _US_PER_S!r} s); "
+            "submit times must not decrease"
+        )
 
     def _draw_block(self, ordinal: int) -> None:
         """The uniforms of ordinals ``ordinal .. ordinal + _BLOCK_MESSAGES - 1``, every slot (one numpy call)."""
@@ -363,10 +449,7 @@ class LinkDirection:
         """
         t_us = round(t_s * _US_PER_S)
         if t_us < self._last_submit_us:
-            raise ValueError(
-                f"t_s {t_s!r} is earlier than the previous submit ({self._last_submit_us / _US_PER_S!r} s); "
-                "submit times must not decrease"
-            )
+            self._decreasing(t_s)
         self._last_submit_us = t_us
         index = self._type_index.get(msg_type)
         if index is None:

@@ -26,6 +26,9 @@ from typing import Sequence
 from controller.kinematics import wrap_pi
 from controller.types import Attitude
 
+_new_tuple = tuple.__new__  # builds a NamedTuple without going through its Python-level __new__
+_PI = math.pi
+
 __all__ = [
     "AUTOPILOT_COMPONENT",
     "COMPANION_COMPONENT",
@@ -53,6 +56,7 @@ DEFAULT_ROTOR_GROUP = 0
 _F32 = struct.Struct("<f")
 _F32x6 = struct.Struct("<6f")
 _F32x8 = struct.Struct("<8f")
+_pack6, _unpack6, _pack8, _unpack8 = _F32x6.pack, _F32x6.unpack, _F32x8.pack, _F32x8.unpack
 
 
 def f32(x: float) -> float:
@@ -79,7 +83,9 @@ def usec_to_s(usec: int) -> float:
 
 def attitude_fields(t_s: float, meas: Attitude) -> tuple[int, float, float, float, float, float, float]:
     """Arguments of ``attitude_encode``: (time_boot_ms, roll, pitch, yaw wrapped, p, q, r)."""
-    return (sim_time_ms(t_s), meas.roll, meas.pitch, wrap_pi(meas.yaw), meas.p, meas.q, meas.r)
+    roll, pitch, yaw, p, q, r = meas
+    # wrap_pi returns a yaw already in (-pi, pi] unchanged: skip the call then.
+    return (round(t_s * 1000.0), roll, pitch, yaw if -_PI < yaw <= _PI else wrap_pi(yaw), p, q, r)
 
 
 def attitude_from_fields(time_boot_ms: int, roll: float, pitch: float, yaw: float, p: float, q: float, r: float) -> tuple[float, Attitude]:
@@ -89,8 +95,10 @@ def attitude_from_fields(time_boot_ms: int, roll: float, pitch: float, yaw: floa
 
 def wire_attitude(t_s: float, meas: Attitude) -> tuple[float, Attitude]:
     """What a receiver decodes from the ATTITUDE sent for ``(t_s, meas)`` (float32 fields, ms time)."""
-    ms, *fields = attitude_fields(t_s, meas)
-    return ms_to_s(ms), Attitude._make(_F32x6.unpack(_F32x6.pack(*fields)))
+    roll, pitch, yaw, p, q, r = meas  # attitude_fields, inlined (once a control step)
+    if not -_PI < yaw <= _PI:
+        yaw = wrap_pi(yaw)
+    return round(t_s * 1000.0) / 1000.0, _new_tuple(Attitude, _unpack6(_pack6(roll, pitch, yaw, p, q, r)))
 
 
 def quaternion_wxyz(roll: float, pitch: float, yaw: float) -> tuple[float, float, float, float]:
@@ -144,6 +152,11 @@ class CommandRejected(ValueError):
 
 def controls_to_rpm(controls: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, float, float, float]:
     """``controls[0..3]`` -> rotor speeds (rpm). Raises :class:`CommandRejected` for NaN/inf or outside [0, 1]."""
+    if len(controls) >= 4:
+        c0, c1, c2, c3 = controls[0], controls[1], controls[2], controls[3]
+        if 0.0 <= c0 <= 1.0 and 0.0 <= c1 <= 1.0 and 0.0 <= c2 <= 1.0 and 0.0 <= c3 <= 1.0:  # NaN fails too
+            span = rotor_max_rpm - rotor_min_rpm
+            return rotor_min_rpm + c0 * span, rotor_min_rpm + c1 * span, rotor_min_rpm + c2 * span, rotor_min_rpm + c3 * span
     c = controls[:4]
     for i, v in enumerate(c):
         if not math.isfinite(v):
@@ -162,7 +175,12 @@ def controls_to_rpm(controls: Sequence[float], rotor_min_rpm: float, rotor_max_r
 def wire_controls(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, ...]:
     """The eight ``controls`` of SET_ACTUATOR_CONTROL_TARGET for ``rotor_rpm`` as the receiver decodes them
     (float32)."""
-    return _F32x8.unpack(_F32x8.pack(*rpm_to_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm)))
+    if len(rotor_rpm) == 4:  # rpm_to_controls, inlined (once a control step)
+        w1, w2, w3, w4 = rotor_rpm
+        span = rotor_max_rpm - rotor_min_rpm
+        return _unpack8(_pack8((w1 - rotor_min_rpm) / span, (w2 - rotor_min_rpm) / span, (w3 - rotor_min_rpm) / span,
+                               (w4 - rotor_min_rpm) / span, 0.0, 0.0, 0.0, 0.0))
+    return _unpack8(_pack8(*rpm_to_controls(rotor_rpm, rotor_min_rpm, rotor_max_rpm)))
 
 
 def wire_rotor_rpm(rotor_rpm: Sequence[float], rotor_min_rpm: float, rotor_max_rpm: float) -> tuple[float, float, float, float]:
@@ -178,7 +196,8 @@ def answer_usec(t_s: float) -> int:
 def sample_of(usec: int, newest_k: int, rate_hz: float) -> int:
     """Index ``j <= newest_k`` of the sample (``t_j = j * (1 / rate_hz)``) whose ATTITUDE a command's
     ``time_usec`` answers; -1 if it answers none of them."""
-    j = int(round(usec * 1e-6 * rate_hz))
-    if 0 <= j <= newest_k and answer_usec(j * (1.0 / rate_hz)) == usec:  # t_j as the loops compute it
+    j = round(usec * 1e-6 * rate_hz)
+    # answer_usec(t_j), inlined, with t_j = j * (1 / rate_hz) as the loops compute it
+    if 0 <= j <= newest_k and round(round(j * (1.0 / rate_hz) * 1000.0) / 1000.0 * 1e6) == usec:
         return j
     return -1

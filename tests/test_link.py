@@ -695,3 +695,63 @@ def test_draws_are_the_counter_generators_at_ordinal_times_width_plus_slot() -> 
             assert (due is None) == lost, (name, n)
             if not lost:
                 assert round(due * 1e6) == round(t * 1e6) + 10_000 + jitter_us, (name, n)
+
+
+@pytest.mark.parametrize("loss", [LossSpec(), LossSpec("bernoulli", rate=0.3), LossSpec("gilbert_elliott", rate=0.2,
+                                                                                         mean_burst=4.0)],
+                         ids=["none", "bernoulli", "gilbert_elliott"])
+def test_delay_only_direction_draws_slot_0_and_runs_the_loss_model_per_message(loss: LossSpec) -> None:
+    """A direction with only latency and loss (its short submit path, loss fates drawn a block at a time):
+    message n's fate follows uniform(seed, stream, n * 8) through the loss model, one message at a time,
+    across several blocks; a delivered one is due exactly latency after it was offered."""
+    from mavlink_bridge.counter_rng import uniform
+    from mavlink_bridge.link import LINK_WIDTH
+
+    spec = DirectionSpec(latency_s=0.02, loss=loss)
+    n_messages = 5000  # more than two blocks of draws
+    for stream in LINK_STREAMS.values():
+        link = LinkDirection(spec, 9, stream=stream)
+        bad = started = False
+        for n in range(n_messages):
+            t = n * 0.001
+            due = link.submit(t, b"x", "ATTITUDE" if n % 3 else "HEARTBEAT")
+            g = uniform(9, stream, n * LINK_WIDTH)
+            if loss.kind == "bernoulli":
+                lost = g < loss.rate
+            elif loss.kind == "gilbert_elliott":
+                if not started:
+                    started, bad = True, g < loss.rate
+                else:
+                    bad = not (g < loss.p_bad_to_good) if bad else g < loss.p_good_to_bad
+                lost = bad
+            else:
+                lost = False
+            assert (due is None) == lost, (stream, n)
+            if not lost:
+                assert round(due * 1e6) == round(t * 1e6) + 20_000, (stream, n)
+
+
+@pytest.mark.parametrize("in_order", [False, True])
+@pytest.mark.parametrize("loss", [LossSpec(), LossSpec("bernoulli", rate=0.1), LossSpec("gilbert_elliott", rate=0.1,
+                                                                                         mean_burst=3.0)],
+                         ids=["none", "bernoulli", "gilbert_elliott"])
+def test_delay_only_path_equals_the_general_path(loss: LossSpec, in_order: bool) -> None:
+    """The short path of a latency-and-loss direction gives what the general pipeline gives for the same
+    messages: the same spec with a per_message entry for a type never offered takes the general path."""
+    spec = DirectionSpec(latency_s=0.02, loss=loss, in_order=in_order)
+    general = spec.with_message("NEVER_OFFERED")
+    a, b = LinkDirection(spec, 31), LinkDirection(general, 31)
+    returned_a, returned_b, popped_a, popped_b = [], [], [], []
+    for k in range(3000):  # more than one block of draws
+        t = k * 0.01
+        for msg_type in ("ATTITUDE", "ATTITUDE_QUATERNION") + (("HEARTBEAT",) if k % 100 == 0 else ()):
+            data = (k, msg_type)
+            returned_a.append(a.submit(t, data, msg_type))
+            returned_b.append(b.submit(t, data, msg_type))
+        popped_a.append(a.pop_due(t))
+        popped_b.append(b.pop_due(t))
+    assert returned_a == returned_b and popped_a == popped_b
+    assert a.fates() == b.fates() and a.stats == b.stats
+    for msg_type in ("ATTITUDE", "HEARTBEAT", None):
+        assert direction_summary(a, spec, msg_type)["observed"] == direction_summary(b, spec, msg_type)["observed"]
+    assert drain(a) == drain(b)
