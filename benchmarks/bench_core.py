@@ -6,13 +6,13 @@ Two ratios measured in one run, interleaved so that a change of machine load hit
   tree against the same loop in a checkout of another commit (``--old DIR``, a ``git worktree`` of it),
   each in a fresh interpreter with that tree first on ``sys.path``; the best wall time per step of
   ``--repeats`` runs each (issue: per-step cost within 5 %).
-* ``link``: in this tree, the same scenario with a link emulated in simulated time (20 ms each way,
+* ``link``: in each tree, the same scenario with a link emulated in simulated time (20 ms each way,
   10 % loss) against no link (issue: at most 15 % more per step).
 * ``mavlink``: the lockstep MAVLink loop of the same scenario (flight model and companion, UDP loopback)
   in each tree: the flight model's step loop alone (``loop_wall_s`` of ``vehicle_summary.json``) per step.
 
     git worktree add /tmp/old-tree <commit>
-    .venv/bin/python benchmarks/bench_core.py --old /tmp/old-tree [--repeats 7]
+    .venv/bin/python benchmarks/bench_core.py --old /tmp/old-tree [--repeats 7] [--no-mavlink]
 
 This is a benchmark, not a test: nothing under ``tests/`` imports it.
 """
@@ -71,12 +71,19 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--old", type=Path, help="a checkout of the commit to compare against (git worktree)")
     p.add_argument("--controller", default="aismc")
     p.add_argument("--repeats", type=int, default=7)
+    p.add_argument("--no-mavlink", action="store_true", help="in process only (skip the MAVLink loop)")
     args = p.parse_args(argv)
+    if args.repeats < 1:
+        p.error(f"--repeats must be >= 1, got {args.repeats}")
     link = {"link.both.latency_s": 0.02, "link.both.loss": {"kind": "bernoulli", "rate": 0.1}}
-    cases: dict[str, tuple[Path, dict | None]] = {"new": (REPO, {}), "new+link": (REPO, link), "new mavlink": (REPO, None)}
+    cases: dict[str, tuple[Path, dict | None]] = {"new": (REPO, {}), "new+link": (REPO, link)}
+    if not args.no_mavlink:
+        cases["new mavlink"] = (REPO, None)
     if args.old is not None:
         cases["old"] = (args.old.resolve(), {})
-        cases["old mavlink"] = (args.old.resolve(), None)
+        cases["old+link"] = (args.old.resolve(), link)
+        if not args.no_mavlink:
+            cases["old mavlink"] = (args.old.resolve(), None)
     best = {name: float("inf") for name in cases}
     for _ in range(args.repeats):
         for name, (tree, overrides) in cases.items():
@@ -85,8 +92,11 @@ def main(argv: list[str] | None = None) -> int:
         print(f"{name:12s} {v * 1e6:8.2f} us/step (best of {args.repeats})")
     if "old" in best:
         print(f"new / old        {best['new'] / best['old']:.3f}   (in process)")
-        print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f}   (MAVLink flight-model loop)")
-    print(f"link / no link   {best['new+link'] / best['new']:.3f}")
+        print(f"new / old        {best['new+link'] / best['old+link']:.3f}   (in process, with the link)")
+        if "old mavlink" in best:
+            print(f"new / old        {best['new mavlink'] / best['old mavlink']:.3f}   (MAVLink flight-model loop)")
+        print(f"link / no link   {best['old+link'] / best['old']:.3f}   (old)")
+    print(f"link / no link   {best['new+link'] / best['new']:.3f}" + ("   (new)" if "old" in best else ""))
     return 0
 
 
