@@ -61,7 +61,10 @@ Performance: a direction whose spec is ideal (:attr:`DirectionSpec.is_ideal`) ta
 about a microsecond per call. A direction whose delivery times can never decrease from one offered message
 to the next (no reordering, no duplicates, one fixed delay or in-order delivery; :func:`_fifo_delivery`)
 keeps its copies in flight in a deque too, in submission order, which is then the delivery order (ties
-included); any other direction needs the heap.
+included); any other direction needs the heap. A direction with one channel, no serial line and no
+jitter, reordering, duplication or outage (latency and loss only, :func:`_delay_only`) takes a short
+submit path: only slot 0 of each ordinal is ever read, so it draws just those counters (2048 ordinals a
+numpy call) and runs them through the loss model a block at a time (the same fates, message by message).
 
 Not thread-safe: one caller (the flight-model loop, or the relay's loop) per :class:`LinkDirection`.
 """
@@ -560,20 +563,19 @@ class LinkDirection:
     def pop_due(self, t_s: float) -> list[bytes]:
         """Every copy whose delivery time is <= ``t_s``, by delivery time (ties: submission order)."""
         t_us = round(t_s * _US_PER_S)
-        counts = self._counts
-        if self._fifo:
+        if self._fifo:  # one copy a message: stats counts the delivered ones as offered - lost - in flight
             ready = self._ready
             if not ready or ready[0][0] > t_us:
                 return []
-            out = []
+            popleft = ready.popleft
+            out = [popleft()[1]]
             while ready and ready[0][0] <= t_us:
-                _, data, index = ready.popleft()
-                counts[index][_DELIVERED] += 1
-                out.append(data)
+                out.append(popleft()[1])
             return out
         heap = self._heap
         if not heap or heap[0][0] > t_us:
             return []
+        counts = self._counts
         out = []
         while heap and heap[0][0] <= t_us:
             _, _, data, index = heapq.heappop(heap)
@@ -608,6 +610,8 @@ class LinkDirection:
             row = dict(zip(STAT_KEYS, self._counts[index]))
             row["lost"] = sum(row[k] for k in _LOST_KEYS)
             row["in_flight"] = in_flight[index]
+            if self._fifo:  # no duplicates: every message not lost is delivered or in flight (pop_due counts none)
+                row["delivered"] = row["offered"] - row["lost"] - row["in_flight"]
             by_type[name] = row
             for key, value in row.items():
                 total[key] += value
