@@ -116,6 +116,16 @@ def test_failing_and_passing_flights_are_both_compared() -> None:
     assert pid.summary_of(0)["verdict_criterion"] is not None
 
 
+def test_vehicles_sharing_a_verdict_class_each_get_their_own_verdict() -> None:
+    """Copies of passing and failing flights in one batch (the engine builds one outcome per class of
+    vehicles whose rules held): each copy still gets the single run's verdict."""
+    base = ROOT / "paper/scenario3-actuator-fault.yaml"
+    specs = [resolve_spec(base, "pid", None, {"duration_s": 8.0, "faults[0].t_s": t, "seed": seed})
+             for t in (2.0, 7.9) for seed in (1, 2)]
+    batch, verdicts = _check(specs, "classes")
+    assert len(set(verdicts)) == 2, verdicts  # both outcomes are compared
+
+
 def test_a_drawn_fault_time_moves_each_vehicles_windows() -> None:
     """Three vehicles with the rotor fault at different times: the fault-anchored windows are per vehicle."""
     base = ROOT / "faults/rotor2-60pct-5s.yaml"
@@ -169,11 +179,14 @@ def test_linked_vehicles_get_the_scalars_verdict(counter_linked) -> None:  # noq
         _same(batch.verdicts[i], counter_linked(spec).summary, names[i])
 
 
-def test_fault_forms_the_batched_plant_lacks_are_errors_naming_the_field() -> None:
-    """faults/forms-ramp-clear-drag (gradual onset, a fault that clears, drag loss apart): the scalar engine's."""
-    spec = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", "pid", None, None)
-    with pytest.raises(ValueError, match=r"faults\[0\]\.(ramp_s|end_s|thrust_loss).*scalar engine"):
-        run_batch([spec])
+@pytest.mark.parametrize("controller", ["aismc:paper", "aismc:robust", "pid"])
+def test_the_fault_forms_get_the_single_runs_verdict(controller: str) -> None:
+    """faults/forms-ramp-clear-drag (gradual onset, a fault that clears, a drag loss apart), windows anchored
+    at a fault's end: the batch's verdict is the scalar run's."""
+    spec = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", controller, None, None)
+    moved = resolve_spec(ROOT / "faults/forms-ramp-clear-drag.yaml", controller, None,
+                         {"faults[0].end_s": 13.0, "faults[0].ramp_s": 4.0, "faults[1].drag_loss": 0.9})
+    _check([spec, moved], f"forms {controller}")
 
 
 def test_an_estimate_check_with_a_link_is_an_error_naming_the_criterion() -> None:
