@@ -12,10 +12,12 @@ preset: bounds derived from the vehicle", has the reasoning at length.
 1. What the law can hold. Between samples ``u_dot = -a u + Theta0_hat beta - G sw(sigma)`` with
    ``G = K + Theta1_hat + Theta2_hat + a (Theta3_hat + Theta4_hat)``; with ``|sw| <= 1`` and ``beta = 0``
    in steady state, the torque the law can hold is ``G / a``. Theta3 bounds ``|f|`` and Theta4 ``|Delta_f|``
-   (torques, N m): neither can usefully exceed what the rotors give, so ``Theta3,4 in [0, tau]``; Theta1
-   and Theta2 bound torque *rates*: a full-authority change within ``T``, ``Theta1,2 in [0, tau / T]``.
-   Theta0 estimates the inertia: ``[J / 2, 2 J]``, starting at ``J``. Then ``G_max / a >= 2 tau``: any
-   torque the vehicle can produce can be held (the hand-picked bounds gave ``G_max / a`` = 0.09 N m).
+   (torques, N m); together the switching term never needs to ask for more than the rotors give, so each
+   gets half the authority, ``Theta3,4 in [0, tau / 2]``; Theta1 and Theta2 bound torque *rates*: that
+   share within ``T``, ``Theta1,2 in [0, tau / (2 T)]``. Theta0 estimates the inertia: ``[J / 2, 2 J]``,
+   starting at ``J``. Then ``G_max / a = tau (1 + 1 / (a T)) + K / a >= tau``: any torque the vehicle can
+   produce can be asked for (the hand-picked bounds gave ``G_max / a`` = 0.09 N m; an earlier derivation
+   gave each ``tau``, ``G_max / a >= 2 tau``, which doubled the boundary layer of item 2 and halved the stiffness in it).
 2. Sampled stability of the fast loop. With the model acceleration estimate, ``sigma = u / J + r`` (``r``
    the error terms), so inside the boundary layer the sampled ``u`` obeys
    ``u+ = (alpha - (1 - alpha) kappa) u + ...``, ``alpha = exp(-a dt)``, ``kappa = G / (a eps J)``:
@@ -33,8 +35,23 @@ preset: bounds derived from the vehicle", has the reasoning at length.
    ``NOISE_FLOOR_ANGLE_RAD``, ``NOISE_FLOOR_RATE_RAD_S`` (a good attitude estimate), so that a clean run
    still has a dead zone.
 4. Adaptation speed. At ``|sigma| = eps`` each bound goes from 0 to its maximum in ``T``:
-   ``gamma1,2 = (tau / T) / (eps T)``, ``gamma3,4 = tau / (a eps T)`` (their law has the factor ``a``),
-   ``gamma0 = J / (a eps^2 T)`` (``|beta| ~ a eps`` at the layer's edge).
+   ``gamma1,2 = (tau / (2 T)) / (eps T)``, ``gamma3,4 = (tau / 2) / (a eps T)`` (their law has the factor
+   ``a``), ``gamma0 = J / (a eps^2 T)`` (``|beta| ~ a eps`` at the layer's edge).
+5. Leakage, from where the estimates settle. Under a steady torque ``d`` inside the layer the law holds
+   ``d = G sigma / (a eps)`` with ``sigma != 0`` (the integral of ``e`` in ``s`` carries it: ``e -> 0``,
+   ``sigma -> c s``), so ``|sigma|`` stays above a noise-sized dead zone and only the leakage ``L`` stops
+   the adaptation: ``Theta_i = gamma_i' |sigma| / L`` (``gamma_i'`` the rate of item 4). With
+   ``x = |sigma| / eps`` that gives ``d = (K / a) x + tau (1 + 1 / (a T)) x^2 / (T L)`` and
+   ``Theta3 = Theta4 = (tau / 2) x / (T L)``: the estimates settle where the leakage puts them, whatever
+   the run's length, and the loop's stiffness in the layer is ``d / |sigma|``, i.e.
+   ``x = d / (2 Theta3)``: the higher the estimates settle (relative to ``tau / 2``), the stiffer.
+   ``L`` is the smallest leakage that keeps every survivable fault off the bound: the torque the largest
+   holdable single-rotor loss needs, ``d_f`` (``VehicleInfo.fault_torque_nm``: 0.98 N m roll/pitch,
+   0.118 N m yaw), settles exactly at ``Theta3 = Theta4 = tau / 2`` (``x = T L``):
+   ``L = d_f / (T (tau (1 + 1 / (a T)) + K / a))``, 0.717 1/s on roll and pitch, 0.699 on yaw. A smaller
+   fault settles at ``Theta3 ~ (tau / 2) sqrt(d / d_f)``. (The earlier fixed ``L = 0.1`` 1/s, with the
+   bounds at ``tau``, put ``Theta3,4`` at 2.61 N m, 3 % under the bound, for a 30 % loss on rotor 2,
+   d = 0.26 N m: the leakage-adaptation equilibrium, not a slow drift.)
 """
 
 from __future__ import annotations
@@ -45,10 +62,10 @@ from typing import Any, NamedTuple
 from .authority import VehicleInfo
 
 __all__ = ["AUTO", "AUTO_FIELDS", "AxisParams", "axis_params", "KAPPA_MARGIN", "DEAD_ZONE_SIGMAS",
-           "NOISE_FLOOR_ANGLE_RAD", "NOISE_FLOOR_RATE_RAD_S", "sigma_noise_std"]
+           "leakage_rate", "NOISE_FLOOR_ANGLE_RAD", "NOISE_FLOOR_RATE_RAD_S", "sigma_noise_std"]
 
 AUTO = "auto"
-AUTO_FIELDS = ("theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max")
+AUTO_FIELDS = ("theta_init", "gamma", "boundary_layer", "adaptation_dead_zone", "theta_min", "theta_max", "leakage")
 KAPPA_MARGIN = 0.5  # fraction of the sampled loop's stability limit used at the largest gain
 DEAD_ZONE_SIGMAS = 16.0  # dead zone in standard deviations of the noise in sigma
 LAYER_OVER_DEAD_ZONE = 2.0  # the boundary layer is at least this many dead zones wide
@@ -61,7 +78,7 @@ Vec5 = tuple[float, float, float, float, float]
 
 class AxisParams(NamedTuple):
     """The parameters of one axis that may be derived: eps (rad/s^2), dead zone (rad/s^2), gamma_0..4,
-    initial Theta_hat_0..4 and the projection bounds (None = unbounded)."""
+    initial Theta_hat_0..4, the projection bounds (None = unbounded) and the leakage rate (1/s)."""
 
     boundary_layer: float
     dead_zone: float
@@ -69,12 +86,19 @@ class AxisParams(NamedTuple):
     theta_init: Vec5
     theta_min: Vec5 | None
     theta_max: Vec5 | None
+    leakage: float
 
 
 def sigma_noise_std(lambda1: float, lambda2: float, c: float, angle_std_rad: float, rate_std_rad_s: float) -> float:
     """Std of the white sensor noise as it reaches sigma, rad/s^2 (item 3 of the module docstring)."""
     a = lambda1 + c
     return math.hypot((lambda2 + c * lambda1) * angle_std_rad, a * rate_std_rad_s)
+
+
+def leakage_rate(k: float, a: float, tau_nm: float, fault_torque_nm: float, t_adapt_s: float) -> float:
+    """Leakage on Theta_hat_1..4, 1/s (item 5 of the module docstring): under the steady torque
+    ``fault_torque_nm`` the adaptation-leakage equilibrium puts Theta3 = Theta4 at their bound ``tau_nm / 2``."""
+    return fault_torque_nm / (t_adapt_s * (tau_nm * (1.0 + 1.0 / (a * t_adapt_s)) + k / a))
 
 
 def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str, Any]:
@@ -85,9 +109,10 @@ def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str,
     s_a = max(info.angle_noise_std_rad, NOISE_FLOOR_ANGLE_RAD)
     s_r = max(info.rate_noise_std_rad_s, NOISE_FLOOR_RATE_RAD_S)
     dead_zone = DEAD_ZONE_SIGMAS * sigma_noise_std(l1, l2, c, s_a, s_r)
-    rate_bound = tau / t_adapt
+    share = 0.5 * tau  # each of Theta3, Theta4 (and Theta1, Theta2 over T): together the whole authority
+    rate_bound = share / t_adapt
     theta_min = (0.5 * inertia, 0.0, 0.0, 0.0, 0.0)
-    theta_max = (2.0 * inertia, rate_bound, rate_bound, tau, tau)
+    theta_max = (2.0 * inertia, rate_bound, rate_bound, share, share)
     g_max = k + theta_max[1] + theta_max[2] + a * (theta_max[3] + theta_max[4])
     alpha = math.exp(-a * info.control_period_s)
     kappa_max = KAPPA_MARGIN * (1.0 + alpha) / (1.0 - alpha)
@@ -96,10 +121,11 @@ def _derive_axis(g: Any, i: int, inertia: float, info: VehicleInfo) -> dict[str,
         inertia / (a * eps * eps * t_adapt),
         rate_bound / (eps * t_adapt),
         rate_bound / (eps * t_adapt),
-        tau / (a * eps * t_adapt),
-        tau / (a * eps * t_adapt),
+        share / (a * eps * t_adapt),
+        share / (a * eps * t_adapt),
     )
     return {
+        "leakage": leakage_rate(k, a, tau, info.fault_torque_nm[i], t_adapt),
         "boundary_layer": eps,
         "adaptation_dead_zone": dead_zone,
         "gamma": gamma,
@@ -139,6 +165,7 @@ def axis_params(
             theta_init=pick("theta_init", False),
             theta_min=pick("theta_min", False),
             theta_max=pick("theta_max", False),
+            leakage=pick("leakage", False),
         ))
     record = {name: tuple(derived_axes[i][name] for i in range(3)) for name in auto}
     return (params[0], params[1], params[2]), record
