@@ -47,7 +47,8 @@ from .batch.engine import STATUS_NAMES
 from .batch.metrics import METRIC_NAMES
 from .core import CommandPolicy
 from .errors import ScenarioError
-from .scenario import controller_spec, load_yaml, scenario_from_mapping
+from .scenario import controller_spec, load_yaml
+from .scenario_derive import ScenarioDeriver
 
 __all__ = [
     "DIST_KINDS",
@@ -254,13 +255,11 @@ def build_specs(study: StudySpec, index: np.ndarray, controller: str | None) -> 
     with _yaml_cache():
         data = load_yaml(path, os.fspath(path))
         ctrl = controller_spec(*_name_preset(controller)) if controller is not None and not per_controller else None
-        specs = []
-        for row, _i in enumerate(index.tolist()):
-            overrides = dict(study.fixed)
-            overrides.update({k: v[row] for k, v in values.items()})
-            if per_controller:
-                overrides = {**_controller_overrides(controller), **overrides}
-            spec = scenario_from_mapping(data, os.fspath(path), path.parent, overrides)
+        fixed = {**_controller_overrides(controller), **study.fixed} if per_controller else dict(study.fixed)
+        deriver = ScenarioDeriver(data, os.fspath(path), path.parent, fixed)  # validated once; each sample
+        specs = []  # re-validates only the sections its drawn values touch (sitl.scenario_derive)
+        for row in range(len(index)):
+            spec = deriver.derive({k: v[row] for k, v in values.items()})
             if ctrl is not None:
                 spec = replace(spec, controller=ctrl)
             specs.append(replace(spec, seed=int(seeds[row])))
