@@ -257,7 +257,8 @@ def add_parser(subparsers: Any) -> None:
     p.add_argument("--max-command-age", type=float, default=CommandPolicy.max_command_age_s, metavar="S",
                    help="refuse commands answering a sample older than this (sim s)")
     p.add_argument("--workers", type=int, default=1, help="local worker processes")
-    p.add_argument("--chunk-size", type=int, default=2000, help="samples per batch")
+    p.add_argument("--chunk-size", type=int, default=None,
+                   help="samples per batch (default: n / workers, at most 10000: one chunk per worker)")
     p.add_argument("--scheduler", metavar="tcp://HOST:PORT", help="run the chunks on this Dask scheduler (cluster extra)")
     p.add_argument("--out", help="output folder (default: runs/montecarlo-<scenario stem>)")
     p.add_argument("--no-plots", action="store_true", help="do not write PNG figures")

@@ -65,6 +65,7 @@ __all__ = [
     "wilson_interval",
     "PERCENTILES",
     "TRACKING_METRIC",
+    "MAX_CHUNK",
 ]
 
 DIST_KINDS = ("uniform", "normal", "loguniform", "choice", "list")
@@ -73,6 +74,7 @@ TRACKING_METRIC = "rms_error_max"  # the largest of the three axes' RMS tracking
 _WIDTH = 64  # counters per sample in STREAM_PARAMETERS (at most 64 varied fields)
 _Z95 = 1.959963984540054
 _BUILD_LOCK = threading.Lock()
+MAX_CHUNK = 10_000  # default samples per batch at most (memory: a few MB per thousand vehicles)
 
 
 @dataclass(frozen=True)
@@ -424,15 +426,21 @@ def _exemplars(cols: Mapping[str, np.ndarray]) -> dict[str, int]:
 def montecarlo(
     study: StudySpec,
     *,
-    chunk_size: int = 1000,
+    chunk_size: int | None = None,
     workers: int = 1,
     scheduler: str | None = None,
     progress: Callable[[int, int, int], None] | None = None,
 ) -> StudyResult:
-    """Run ``study``; ``progress(samples done, total, failed)`` after every chunk. See the module docstring."""
+    """Run ``study``; ``progress(samples done, total, failed)`` after every chunk. See the module docstring.
+
+    ``chunk_size`` (samples per batch): by default one chunk per worker (``n / workers``, rounded up), at
+    most :data:`MAX_CHUNK` (1000 on a Dask scheduler); a batch's step costs little more for more vehicles, so large chunks are cheaper
+    per flight, and as many chunks as workers keep every worker busy to the end."""
     import time
 
     wall0 = time.perf_counter()
+    if chunk_size is None:  # a Dask cluster's workers are not counted here: chunks of 1000 spread over them
+        chunk_size = 1000 if scheduler else min(MAX_CHUNK, -(-study.n // max(1, workers)))
     if chunk_size < 1:
         raise ValueError(f"chunk_size: expected >= 1, got {chunk_size!r}")
     build_specs(study, np.arange(1), study.controllers[0])  # a bad scenario or value fails here, once
@@ -504,6 +512,6 @@ def exemplar_series(result: StudyResult) -> dict[str, dict[str, dict[str, np.nda
         which = s["exemplars"]
         index = np.array([which[k] for k in ("best", "median", "worst")])
         batch = run_batch(build_specs(result.study, index, controller), policy=result.study.policy,
-                          series=True)
+                          series=True, verdict=False)  # their verdicts are the rows'
         out[controller] = {k: batch.series_of(j) for j, k in enumerate(("best", "median", "worst"))}
     return out

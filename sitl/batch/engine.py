@@ -65,7 +65,7 @@ class BatchResult:
     vehicle_steps: int = 0  # steps run times vehicles (the steps of the longest run)
     loop_s: float = 0.0  # wall time of the step loop alone (no set-up)
     loop_cpu_s: float = 0.0  # CPU time of this process in the step loop
-    verdict_rules: str = VERDICT_RULES  # what ``passed`` applied
+    verdict_rules: str = VERDICT_RULES  # what ``passed`` applied ("" when run_batch judged nothing)
     verdicts: list[dict[str, Any]] = field(default_factory=list)  # per vehicle: BatchVerdict.outcome
     # per vehicle that diverged: sim time (s) and (roll, pitch) rad of the state that left the envelope
     stop_t_s: np.ndarray = field(default_factory=lambda: np.zeros(0))
@@ -142,13 +142,15 @@ def run_batch(
     policy: CommandPolicy = CommandPolicy(),
     series: bool = False,
     progress: Callable[[float], None] | None = None,
+    verdict: bool = True,
     _stop_rows: np.ndarray | None = None,
 ) -> BatchResult:
     """Run every scenario of ``specs`` as one batch; see the module docstring.
 
     ``policy``: what the vehicle does with late or missing commands (used where a vehicle has a link);
     ``series``: keep every vehicle's time series (memory N x steps x 22 floats: for a few vehicles);
-    ``progress(fraction)`` is called about a hundred times."""
+    ``progress(fraction)`` is called about a hundred times; ``verdict=False`` judges nothing (``passed`` all
+    False, ``verdicts`` empty: for flying again runs whose verdict is known, for their time series)."""
     wall0 = time.perf_counter()
     check_batch(specs)
     policy.check()
@@ -177,8 +179,9 @@ def run_batch(
     limit = np.array([s.divergence_limit_rad for s in specs])
     acc = MetricAccumulator(n, period)
     tel_keys = set(ctrl.telemetry()) if hasattr(ctrl, "telemetry") else set()
-    judge = BatchVerdict(specs, period, n_steps, telemetry=tel_keys if link is None else None, stop_rows=_stop_rows)
-    tel_used = sorted(judge.telemetry_columns)
+    judge = BatchVerdict(specs, period, n_steps, telemetry=tel_keys if link is None else None,
+                         stop_rows=_stop_rows) if verdict else None
+    tel_used = sorted(judge.telemetry_columns) if judge is not None else []
     alive = np.ones(n, dtype=bool)
     status = np.zeros(n, dtype=np.int64)
     held_torque = np.zeros((3, n))
@@ -240,9 +243,10 @@ def run_batch(
                     ref_k = np.where(wire, ref_wire[0, :, k:k + 1], ref_k)
             acc.add(k, alive, x, ref_k, logged_torque, logged_sat)
             if tel_used:
+                assert judge is not None
                 tel_now = ctrl.telemetry()
                 judge.add(k, alive, x, ref_k, logged_torque, logged_sat, {c: tel_now[c] for c in tel_used})
-            else:
+            elif judge is not None:
                 judge.add(k, alive, x, ref_k, logged_torque, logged_sat)
             if cols is not None:
                 _record(cols, k, t, x, rpm_now, ref_k, logged_torque, logged_sat, alive)
@@ -267,15 +271,19 @@ def run_batch(
     if progress is not None:
         progress(1.0)
     metrics = acc.metrics()
-    judge.close(acc.rows, status == _COMPLETED)
-    verdicts = judge.outcomes()
-    again = np.flatnonzero(judge.unresolved) if _stop_rows is None else np.zeros(0, dtype=np.int64)
+    verdicts: list[dict[str, Any]] = []
+    again = np.zeros(0, dtype=np.int64)
+    if judge is not None:
+        judge.close(acc.rows, status == _COMPLETED)
+        verdicts = judge.outcomes()
+        if _stop_rows is None:
+            again = np.flatnonzero(judge.unresolved)
     for a in range(0, len(again), _REFLY):  # flown again with their stop known (sitl.batch.verdict)
         part = again[a:a + _REFLY]
         redo = run_batch([specs[i] for i in part], policy=policy, _stop_rows=acc.rows[part])
         for j, i in enumerate(part.tolist()):
             verdicts[i] = redo.verdicts[j]
-    passed = np.array([v["passed"] for v in verdicts], dtype=bool)
+    passed = np.array([v["passed"] for v in verdicts], dtype=bool) if judge is not None else np.zeros(n, dtype=bool)
     link_stats: dict[str, np.ndarray] = {}
     if link is not None:
         for name, code in STATE_CODES.items():
@@ -283,7 +291,7 @@ def run_batch(
         link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
                        time.perf_counter() - wall0, int(k_done) * n, loop_s, loop_cpu_s, verdicts=verdicts,
-                       stop_t_s=stop_t, stop_roll_pitch=stop_rp)
+                       verdict_rules=VERDICT_RULES if judge is not None else "", stop_t_s=stop_t, stop_roll_pitch=stop_rp)
 
 
 def plant_hover(specs: Sequence[ScenarioSpec]) -> np.ndarray:
