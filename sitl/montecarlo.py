@@ -369,10 +369,10 @@ def _yaml_value(value: Any) -> str:
         if e and "." not in mantissa:
             text = f"{mantissa}.0e{exp}"
         return text
-    if isinstance(value, (bool, int)) or value is None:
-        import yaml
-
-        return yaml.safe_dump(value).split("\n")[0]
+    if isinstance(value, bool) or value is None:  # YAML's spelling, as yaml.safe_dump writes them
+        return {True: "true", False: "false", None: "null"}[value]
+    if isinstance(value, int):
+        return str(value)
     import json
 
     return json.dumps(value)
