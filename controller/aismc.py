@@ -17,7 +17,7 @@ is only negative semi-definite in the estimates (the estimates need not converge
 outside the boundary layer and the dead zone, and without leakage.
 
 Preset ``robust`` gives ``theta_init``, ``gamma``, ``boundary_layer``, ``adaptation_dead_zone``,
-``theta_min`` and ``theta_max`` as ``'auto'``: they are derived per axis from the vehicle's torque
+``theta_min``, ``theta_max`` and ``leakage`` as ``'auto'``: they are derived per axis from the vehicle's torque
 authority, the nominal inertia, the sensor noise as it reaches sigma and the control period
 (:mod:`controller.aismc_derive`, whose docstring has the derivation; ``vehicle=`` is then required).
 Numbers given for a field are used as given.
@@ -46,6 +46,7 @@ from dataclasses import dataclass
 from .aismc_derive import AUTO, AUTO_FIELDS, AxisParams, axis_params
 from .authority import VehicleInfo
 from .kinematics import euler_rates, wrap_pi
+from .numbers import is_real
 from .types import Attitude, AttitudeReference, AxisReference, Torque, ZERO_TORQUE
 
 __all__ = ["AISMCGains", "AISMC", "AxisParams", "AUTO", "AUTO_FIELDS"]
@@ -74,7 +75,7 @@ class AISMCGains:
     adaptation_dead_zone: Vec3 | str  # adapt only while |sigma| > this, rad/s^2 (0 = always); or 'auto'
     theta_min: Vec5 | None | str  # projection bounds on Theta_hat_0..4 (None = unbounded); or 'auto'
     theta_max: Vec5 | None | str
-    leakage: float  # sigma-modification rate on Theta_hat_1..4 toward theta_init, 1/s (0 = none)
+    leakage: float | str  # sigma-modification rate on Theta_hat_1..4 toward theta_init, 1/s (0 = none); or 'auto'
     accel_estimate: str  # 'model' | 'derivative'
     accel_filter_hz: float  # cut-off of the 'derivative' estimate
     law: str  # 'corrected' | 'printed'
@@ -98,10 +99,11 @@ class AISMCGains:
             value = getattr(self, name)
             if isinstance(value, str) and value != AUTO:
                 raise ValueError(f"{name}: expected numbers or 'auto', got {value!r}")
-        if self.theta_min is not None and self.theta_max is not None and self.theta_min != AUTO:
-            _check_vec("theta_min", self.theta_min, 5, allow_zero=True, allow_negative=True)
-            _check_vec("theta_max", self.theta_max, 5, allow_zero=True)
-            if any(lo > hi for lo, hi in zip(self.theta_min, self.theta_max)):
+        tmin, tmax = self.theta_min, self.theta_max
+        if tmin is not None and tmax is not None and not isinstance(tmin, str) and not isinstance(tmax, str):
+            _check_vec("theta_min", tmin, 5, allow_zero=True, allow_negative=True)
+            _check_vec("theta_max", tmax, 5, allow_zero=True)
+            if any(lo > hi for lo, hi in zip(tmin, tmax)):
                 raise ValueError(f"theta_min must not exceed theta_max, got {self.theta_min} > {self.theta_max}")
         if self.switching not in ("sign", "sat"):
             raise ValueError(f"switching: expected 'sign' or 'sat', got {self.switching!r}")
@@ -109,7 +111,7 @@ class AISMCGains:
             raise ValueError(f"accel_estimate: expected 'model' or 'derivative', got {self.accel_estimate!r}")
         if self.law not in ("corrected", "printed"):
             raise ValueError(f"law: expected 'corrected' or 'printed', got {self.law!r}")
-        if not (self.leakage >= 0.0 and math.isfinite(self.leakage)):
+        if self.leakage != AUTO and not is_real(self.leakage, ge=0.0):
             raise ValueError(f"leakage: expected a finite number >= 0, got {self.leakage!r}")
         if not (self.accel_filter_hz > 0.0 and math.isfinite(self.accel_filter_hz)):
             raise ValueError(f"accel_filter_hz: expected a positive number, got {self.accel_filter_hz!r}")
@@ -131,7 +133,7 @@ class _Axis:
     """State and law of one channel. Attributes are the named states that ``telemetry`` exposes."""
 
     __slots__ = (
-        "l1", "l2", "c", "a", "K", "inertia", "eps", "dz", "gamma", "theta_init", "tmin", "tmax", "leak",
+        "l1", "l2", "c", "a", "K", "inertia", "eps", "dz", "gamma", "theta_init", "bounds", "leak",
         "use_sat", "printed", "wrap", "model_accel", "accel_wc",
         "beta_e_dot", "beta_e", "gamma3_a", "gamma4_a",
         "u", "v", "theta", "int_e", "e0", "e_prev", "started", "sigma", "s", "rate_prev", "accel_f",
@@ -158,8 +160,9 @@ class _Axis:
         self.dz = p.dead_zone
         self.gamma = p.gamma
         self.theta_init = p.theta_init
-        self.tmin, self.tmax = p.theta_min, p.theta_max
-        self.leak = g.leakage
+        # projection bounds (Theta_min, Theta_max), or None: unbounded
+        self.bounds = None if p.theta_min is None or p.theta_max is None else (p.theta_min, p.theta_max)
+        self.leak = p.leakage
         self.use_sat = g.switching == "sat"
         self.printed = g.law == "printed"
         self.model_accel = g.accel_estimate == "model"
@@ -286,8 +289,9 @@ class _Axis:
             n2 = th2 + r2 * dt
             n3 = th3 + r3 * dt
             n4 = th4 + r4 * dt
-            if self.tmin is not None:
-                lo, hi = self.tmin, self.tmax
+            bounds = self.bounds
+            if bounds is not None:
+                lo, hi = bounds
                 n0 = lo[0] if n0 < lo[0] else hi[0] if n0 > hi[0] else n0
                 n1 = lo[1] if n1 < lo[1] else hi[1] if n1 > hi[1] else n1
                 n2 = lo[2] if n2 < lo[2] else hi[2] if n2 > hi[2] else n2
@@ -324,7 +328,7 @@ class AISMC:
 
     def __init__(self, gains: AISMCGains, inertia_kg_m2: Vec3, vehicle: VehicleInfo | None = None):
         self.gains = gains
-        self.inertia = tuple(float(j) for j in inertia_kg_m2)
+        self.inertia: Vec3 = (float(inertia_kg_m2[0]), float(inertia_kg_m2[1]), float(inertia_kg_m2[2]))
         self._max_dt = gains.max_dt_s
         self._vehicle = vehicle  # kept for set_gains: 'auto' fields are derived from it
         params, self.derived = axis_params(gains, self.inertia, vehicle)

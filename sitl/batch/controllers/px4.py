@@ -11,18 +11,19 @@ import numpy as np
 from controller.px4 import PX4Gains
 
 from .aismc import _wrap_row
-from .base import SampleClock, gains_of, stack_vec
+from .base import SampleClock, stack_vec
 
 __all__ = ["BatchPX4"]
 
 
 class BatchPX4:
-    """N PX4-style attitude controllers; the torque authority is each scalar controller's."""
+    """N PX4-style attitude controllers; the unit torque and the gains run (scaled from a reference
+    airframe where the preset names one) are each scalar controller's."""
 
     name = "px4"
 
     def __init__(self, controllers: Sequence[Any], inertia: np.ndarray):
-        gains: Sequence[PX4Gains] = gains_of(controllers)
+        gains: Sequence[PX4Gains] = [c.run_gains for c in controllers]
         n = len(gains)
         self.angle_p = stack_vec(gains, "angle_p")
         self.rate_max = np.radians(stack_vec(gains, "rate_max_deg_s"))
@@ -36,7 +37,7 @@ class BatchPX4:
         self.dgyro_wc = 2.0 * math.pi * stack_vec(gains, "dgyro_cutoff_hz")
         self.yaw_wc = 2.0 * math.pi * stack_vec(gains, "yaw_torque_cutoff_hz")  # (N,): one cut-off per vehicle
         self.yaw_on = stack_vec(gains, "yaw_torque_cutoff_hz") > 0.0
-        self.tau = np.array([c.torque_authority_nm for c in controllers], dtype=float).T
+        self.tau = np.array([c.unit_torque_nm for c in controllers], dtype=float).T
         self.clock = SampleClock(n, stack_vec(gains, "max_dt_s"))
         self.integral = np.zeros((3, n))
         self.rate_sp = np.zeros((3, n))
