@@ -31,6 +31,7 @@ import yaml
 from sitl.batch import UnsupportedLink
 from sitl.batch.verdict import VERDICT_RULES
 from sitl.core import STALE_POLICIES, CommandPolicy
+from sitl.catalog import resolve_scenario
 from sitl.errors import ScenarioError
 from sitl.runner import write_timeseries
 from sitl.scenario import parse_override
@@ -183,7 +184,7 @@ def _study_from_args(args: argparse.Namespace) -> StudySpec:
             raise ScenarioError(args.study, "", f"cannot read the study file: {exc}") from None
         source = args.study
     if args.scenario:
-        data["scenario"] = os.path.abspath(args.scenario)
+        data["scenario"] = os.path.abspath(resolve_scenario(args.scenario))
     if "scenario" not in data:
         raise ScenarioError(source, "scenario", "give a scenario file (or `scenario:` in --study)")
     if args.controller:

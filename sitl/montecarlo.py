@@ -43,6 +43,7 @@ from mavlink_bridge.counter_rng import (
 
 from . import scenario as _scenario
 from .batch import run_batch
+from .catalog import resolve_scenario
 from .batch.engine import STATUS_NAMES
 from .batch.metrics import METRIC_NAMES
 from .core import CommandPolicy
@@ -201,7 +202,8 @@ def study_from_mapping(data: Mapping[str, Any], source: str = "<study>") -> Stud
     if "scenario" not in data:
         raise ValueError(f"{source}: scenario: missing (the scenario file the study varies)")
     base = Path(source).parent if source != "<study>" else Path(".")
-    return StudySpec(scenario=(base / str(data["scenario"])), controllers=tuple(ctrl), n=int(data.get("n", 1000)),
+    # a path (relative to the study file) or a built-in name, as every subcommand reads it
+    return StudySpec(scenario=resolve_scenario(str(data["scenario"]), base), controllers=tuple(ctrl), n=int(data.get("n", 1000)),
                      seed=int(data.get("seed", 0)), vary=vary, fixed=dict(data.get("set") or {}))
 
 
