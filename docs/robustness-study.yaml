@@ -1,5 +1,5 @@
 scenario: ../scenarios/paper/scenario1-nominal.yaml
-controllers: [aismc, "aismc:robust", pid, smc, smc_bl, stsmc, px4]
+controllers: [aismc, "aismc:robust", pid, smc, smc_bl, stsmc, px4, "px4:scaled"]
 n: 10000
 seed: 2026
 set:
