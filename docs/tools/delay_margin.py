@@ -2,9 +2,10 @@
 
 The delay margin here is the largest one-way link latency ``L`` (the same each way, so a command is
 applied ``T ceil(L / T)`` twice after its sample) such that the run passes at ``L`` and at every
-latency of the grid below it. Two verdicts: the scenario's own criteria (``must_not_diverge``) and a
-tracking bound (RMS error of roll and pitch <= 0.05 rad, about 3 degrees, half the smallest
-reference step). The grid is 0 to 200 ms in steps of 5 ms; every latency of one (scenario, controller)
+latency of the grid below it. Two verdicts: no divergence (the classical delay margin: the loop stays
+stable), and the scenario's whole verdict (``sitl.verdict.judge``: the default verdict, the scenario's
+tracking windows and chattering bounds) with, on top, an RMS error of roll and pitch <= 0.05 rad (about
+3 degrees, half the smallest reference step). The grid is 0 to 200 ms in steps of 5 ms; every latency of one (scenario, controller)
 pair is one vehicle of one batch.
 
     .venv/bin/python docs/tools/delay_margin.py [--controllers aismc aismc:robust pid smc] [--step-ms 5]
@@ -19,7 +20,7 @@ from pathlib import Path
 
 import numpy as np
 
-from mavlink_bridge.link import DirectionSpec, LinkSpec
+from mavlink_bridge.link_spec import DirectionSpec, LinkSpec
 from sitl.batch import run_batch
 from sitl.runner import resolve_spec
 
@@ -35,9 +36,9 @@ def margins(controller: str, scenario: Path, latencies_s: np.ndarray) -> tuple[f
              for L in latencies_s]
     result = run_batch(specs)
     rms = result.metrics["rms_error"][:2]
-    own = result.passed
-    tracking = own & np.all(np.nan_to_num(rms, nan=np.inf) <= TRACKING_RAD, axis=0)
-    return _margin(latencies_s, own), _margin(latencies_s, tracking)
+    stable = ~result.diverged
+    verdict = result.passed & np.all(np.nan_to_num(rms, nan=np.inf) <= TRACKING_RAD, axis=0)
+    return _margin(latencies_s, stable), _margin(latencies_s, verdict)
 
 
 def _margin(latencies_s: np.ndarray, passed: np.ndarray) -> float | None:
@@ -65,7 +66,7 @@ def main(argv: list[str] | None = None) -> int:
             fmt = lambda v: "fails at 0 ms" if v is None else (f">= {v * 1e3:.0f} ms" if v == latencies[-1] else f"{v * 1e3:.0f} ms")
             cells.append(f"{fmt(own)} / {fmt(tracking)}")
         print(f"| {controller} | " + " | ".join(cells) + " |", flush=True)
-    print(f"\n(no divergence / RMS roll and pitch <= {TRACKING_RAD} rad; grid {args.step_ms:g} ms up to {args.max_ms:g} ms; "
+    print(f"\n(no divergence / the scenario's verdict and RMS roll and pitch <= {TRACKING_RAD} rad; grid {args.step_ms:g} ms up to {args.max_ms:g} ms; "
           f"{time.perf_counter() - t0:.0f} s)")
     return 0
 
