@@ -259,7 +259,8 @@ def build_specs(study: StudySpec, index: np.ndarray, controller: str | None) -> 
     with _yaml_cache():
         data = load_yaml(path, os.fspath(path))
         ctrl = controller_spec(*_name_preset(controller)) if controller is not None and not per_controller else None
-        fixed = {**_controller_overrides(controller), **study.fixed} if per_controller else dict(study.fixed)
+        fixed = (dict(study.fixed) if controller is None or not per_controller
+                 else {**_controller_overrides(controller), **study.fixed})
         deriver = ScenarioDeriver(data, os.fspath(path), path.parent, fixed)  # validated once; each sample
         specs = []  # re-validates only the sections its drawn values touch (sitl.scenario_derive)
         for row in range(len(index)):

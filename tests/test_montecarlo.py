@@ -10,6 +10,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
+import yaml
 
 from aismc_sitl.cli import main
 from sitl.montecarlo import (
@@ -171,7 +172,8 @@ def test_the_committed_robustness_study_runs(tmp_path: Path) -> None:
     assert main(["montecarlo", "--study", str(ROOT / "docs" / "robustness-study.yaml"), "-n", "2",
                  "--set", "duration_s=0.5", "--out", str(tmp_path), "--no-plots", "--quiet"]) == 0
     summary = json.loads((tmp_path / "summary.json").read_text())
-    assert len(summary["results"]) == 7 and summary["n"] == 2
+    study = yaml.safe_load((ROOT / "docs" / "robustness-study.yaml").read_text())
+    assert list(summary["results"]) == study["controllers"] and summary["n"] == 2
 
 
 def test_the_summary_names_the_verdict_rules(tmp_path: Path) -> None:
