@@ -37,7 +37,12 @@ EXIT_OK, EXIT_FAILED, EXIT_BAD_INPUT = exits.OK, exits.FAILED, exits.BAD_INPUT
 
 
 class Progress:
-    """A one-line progress display on a terminal (nothing when stderr is not a terminal)."""
+    """A one-line progress display on a terminal (nothing when stderr is not a terminal).
+
+    Not tqdm: these 20 lines are the whole need (a fraction, a bar, the time left), and tqdm would be a
+    runtime dependency of the package for them; the sweep's and Monte Carlo's display
+    (:class:`aismc_sitl.sweep_cli.SweepProgress`) must also write plain periodic lines to a log, which
+    tqdm writes as carriage-return updates."""
 
     def __init__(self, label: str, stream=None, min_interval_s: float = 0.2):
         self.label = label
