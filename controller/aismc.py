@@ -43,10 +43,10 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .aismc_derive import AUTO, AUTO_FIELDS, AxisParams, axis_params
 from .authority import VehicleInfo
 from .kinematics import euler_rates, wrap_pi
-from .numbers import is_real
 from .types import Attitude, AttitudeReference, AxisReference, Torque, ZERO_TORQUE
 
 __all__ = ["AISMCGains", "AISMC", "AxisParams", "AUTO", "AUTO_FIELDS"]
@@ -93,7 +93,7 @@ class AISMCGains:
             raise ValueError("theta_min and theta_max: both 'auto' or neither")
         if (self.theta_min is None) != (self.theta_max is None):
             raise ValueError("theta_min and theta_max: give both or neither")
-        if not (self.adaptation_time_s > 0.0 and math.isfinite(self.adaptation_time_s)):
+        if not is_real(self.adaptation_time_s, gt=0.0):
             raise ValueError(f"adaptation_time_s: expected a positive number, got {self.adaptation_time_s!r}")
         for name in AUTO_FIELDS:
             value = getattr(self, name)
@@ -113,9 +113,9 @@ class AISMCGains:
             raise ValueError(f"law: expected 'corrected' or 'printed', got {self.law!r}")
         if self.leakage != AUTO and not is_real(self.leakage, ge=0.0):
             raise ValueError(f"leakage: expected a finite number >= 0, got {self.leakage!r}")
-        if not (self.accel_filter_hz > 0.0 and math.isfinite(self.accel_filter_hz)):
+        if not is_real(self.accel_filter_hz, gt=0.0):
             raise ValueError(f"accel_filter_hz: expected a positive number, got {self.accel_filter_hz!r}")
-        if not (self.max_dt_s > 0.0 and math.isfinite(self.max_dt_s)):
+        if not is_real(self.max_dt_s, gt=0.0):
             raise ValueError(f"max_dt_s: expected a positive number, got {self.max_dt_s!r}")
 
 
@@ -123,7 +123,7 @@ def _check_vec(name: str, value: object, n: int, allow_zero: bool, allow_negativ
     if not isinstance(value, tuple) or len(value) != n:
         raise ValueError(f"{name}: expected {n} numbers, got {value!r}")
     for v in value:
-        if isinstance(v, bool) or not isinstance(v, (int, float)) or not math.isfinite(v):
+        if not is_real(v):
             raise ValueError(f"{name}: expected finite numbers, got {value!r}")
         if (v < 0 and not allow_negative) or (v == 0 and not allow_zero):
             raise ValueError(f"{name}: expected {'non-negative' if allow_zero else 'positive'} numbers, got {value!r}")

@@ -8,9 +8,9 @@ on a saturated axis (conditional integration), and the integral is also clamped 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .kinematics import euler_rates, wrap_pi
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
@@ -34,10 +34,10 @@ class PIDGains:
         for name in ("kp", "ki", "kd", "integral_limit"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or len(v) != 3 or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 for x in v
+                not is_real(x, ge=0.0) for x in v
             ):
                 raise ValueError(f"{name}: expected 3 finite non-negative numbers, got {v!r}")
-        if not (self.max_dt_s > 0 and math.isfinite(self.max_dt_s)):
+        if not is_real(self.max_dt_s, gt=0.0):
             raise ValueError(f"max_dt_s: expected a positive number, got {self.max_dt_s!r}")
 
 

@@ -37,6 +37,7 @@ import dataclasses
 import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .authority import VehicleInfo
 from .px4_scaling import REFERENCE_AIRFRAMES, rate_gain_scale
 from .kinematics import body_rates, wrap_pi
@@ -72,7 +73,7 @@ class PX4Gains:
         for name in ("angle_p", "rate_max_deg_s", "rate_p", "rate_i", "rate_d", "rate_ff", "rate_k", "int_lim"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or len(v) != 3 or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 for x in v
+                not is_real(x, ge=0.0) for x in v
             ):
                 raise ValueError(f"{name}: expected 3 finite non-negative numbers, got {v!r}")
         for name in ("integrator_attenuation_deg_s", "dgyro_cutoff_hz", "max_dt_s"):

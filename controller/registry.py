@@ -3,9 +3,9 @@
 from __future__ import annotations
 
 import dataclasses
-import math
 from typing import Any, Mapping
 
+from .numbers import is_real
 from .aismc import AISMC, AISMCGains
 from .authority import VehicleInfo
 from .pid import PID, PIDGains
@@ -69,7 +69,7 @@ def gains_from_mapping(name: str, mapping: Mapping[str, Any]) -> Any:
             else:
                 raise ValueError(f"{key}: expected a number or a list of {width} numbers, got {value!r}")
         elif str(f.type) == "float":
-            if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+            if not is_real(value):
                 raise ValueError(f"{key}: expected a number, got {value!r}")
             value = float(value)
         elif str(f.type) == "str" and not isinstance(value, str):

@@ -12,9 +12,9 @@ where ``f`` is the gyroscopic term of eq. (4) with the nominal inertia, so that 
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .sliding import surface_terms
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
@@ -36,7 +36,7 @@ class SMCGains:
         for name in ("C", "K1", "K2"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or len(v) != 3 or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x < 0 for x in v
+                not is_real(x, ge=0.0) for x in v
             ):
                 raise ValueError(f"{name}: expected 3 finite non-negative numbers, got {v!r}")
 

@@ -17,9 +17,9 @@ Tuning (``scenarios/gains/smc_bl.yaml`` states the numbers; ``tests/test_smc_bl.
 
 from __future__ import annotations
 
-import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .sliding import surface_terms
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
@@ -41,7 +41,7 @@ class SMCBLGains:
         for name in ("C", "K", "phi"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or len(v) != 3 or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0 for x in v
+                not is_real(x, gt=0.0) for x in v
             ):
                 raise ValueError(f"{name}: expected 3 finite positive numbers, got {v!r}")
 

@@ -23,6 +23,7 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+from .numbers import is_real
 from .sliding import surface_terms
 from .types import Attitude, AttitudeReference, Torque, ZERO_TORQUE
 
@@ -52,10 +53,10 @@ class STSMCGains:
         for name in ("C", "k1", "k2"):
             v = getattr(self, name)
             if not isinstance(v, tuple) or len(v) != 3 or any(
-                isinstance(x, bool) or not isinstance(x, (int, float)) or not math.isfinite(x) or x <= 0 for x in v
+                not is_real(x, gt=0.0) for x in v
             ):
                 raise ValueError(f"{name}: expected 3 finite positive numbers, got {v!r}")
-        if not (math.isfinite(self.max_dt_s) and self.max_dt_s > 0.0):
+        if not is_real(self.max_dt_s, gt=0.0):
             raise ValueError(f"max_dt_s: expected a positive number, got {self.max_dt_s!r}")
 
 

@@ -15,6 +15,8 @@ from dataclasses import dataclass, field, replace
 from statistics import NormalDist
 from typing import Any, Mapping
 
+from controller.numbers import is_real
+
 from .frozen import FrozenDict
 
 __all__ = [
@@ -45,7 +47,7 @@ _MIN_PARETO_SHAPE = 0.1  # below this, random.paretovariate can overflow a float
 
 def _real(name: str, value: Any, *, ge: float | None = None, gt: float | None = None, lt: float | None = None,
           le: float | None = None) -> float:
-    if isinstance(value, bool) or not isinstance(value, (int, float)) or not math.isfinite(value):
+    if not is_real(value):
         raise ValueError(f"{name} must be a finite number, got {value!r}")
     if ge is not None and not value >= ge:
         raise ValueError(f"{name} must be >= {ge:g}, got {value!r}")

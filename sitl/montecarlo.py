@@ -32,6 +32,7 @@ from typing import Any, Callable, Iterator, Mapping, Sequence
 
 import numpy as np
 
+from controller.numbers import is_integer, is_real
 from controller.types import AXES
 from mavlink_bridge.counter_rng import (
     STREAM_PARAMETERS,
@@ -91,7 +92,7 @@ class Distribution:
             raise ValueError(f"distribution kind {self.kind!r}: expected one of {list(DIST_KINDS)}")
         p = self.params
         if self.kind in ("uniform", "normal", "loguniform"):
-            if len(p) != 2 or not all(isinstance(v, (int, float)) and not isinstance(v, bool) and math.isfinite(v) for v in p):
+            if len(p) != 2 or not all(is_real(v) for v in p):
                 raise ValueError(f"{self.kind}: expected two finite numbers, got {list(p)!r}")
             if self.kind == "normal" and not p[1] >= 0:
                 raise ValueError(f"normal: expected a std >= 0, got {p[1]!r}")
@@ -178,7 +179,7 @@ class StudySpec:
     policy: CommandPolicy = CommandPolicy()
 
     def __post_init__(self) -> None:
-        if isinstance(self.n, bool) or not isinstance(self.n, int) or self.n < 1:
+        if not is_integer(self.n, 1):
             raise ValueError(f"n: expected a number of samples >= 1, got {self.n!r}")
         if not self.controllers:
             raise ValueError("controllers: expected at least one (NAME or NAME:PRESET)")
