@@ -223,7 +223,9 @@ def run_batch(
                 alive = alive & ~bad
                 acc.finish(bad)
                 active = active & ~bad
-            rpm, applied, sat = mixer.mix(torque)  # idle vehicles' rows are not used
+            # idle vehicles' rows are not used: mixed as zero torque (feasible, so the saturation policy
+            # runs only on the requests of vehicles that update, not on the stale ones of stopped vehicles)
+            rpm, applied, sat = mixer.mix(torque if active.all() else np.where(active[None, :], torque, 0.0))
             ctrl.applied(applied, sat, active)
             ref_k = ref_table[0, :, k:k + 1]
             if link is None:

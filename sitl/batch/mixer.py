@@ -88,16 +88,17 @@ class BatchMixer:
             w1, w2, w3, w4 = w
             applied = np.stack((s * (w2 + w3 - w1 - w4), s * (w1 + w3 - w2 - w4), self._d * (w3 + w4 - w1 - w2)))
             return np.sqrt(w), applied, np.zeros((3, w.shape[1]), dtype=bool)
-        w = np.where(feasible, w, self._saturated(a, c, y, e))
+        out = np.flatnonzero(~feasible)  # the saturation policy on those columns only (elementwise: the same numbers)
+        w[:, out] = self._saturated(a[out], c[out], y[out], e[out], out)
         w1, w2, w3, w4 = w
         applied = np.stack((s * (w2 + w3 - w1 - w4), s * (w1 + w3 - w2 - w4), self._d * (w3 + w4 - w1 - w2)))
         sat = np.abs(applied - torque) > _SAT_ABS_NM + _SAT_REL * np.abs(torque)
         sat &= ~feasible[None, :]
         return np.sqrt(w), applied, sat
 
-    def _saturated(self, a: np.ndarray, c: np.ndarray, y: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """Squared speeds ``(4, N)`` by the saturation policy (used where the request is infeasible)."""
-        lo, hi = self._lo, self._hi
+    def _saturated(self, a: np.ndarray, c: np.ndarray, y: np.ndarray, e: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Squared speeds ``(4, M)`` by the saturation policy of vehicles ``cols`` (whose request is infeasible)."""
+        lo, hi = self._lo[cols], self._hi[cols]
         r1 = c - a
         r3 = a + c
         base = (e + r1, e - r1, e + r3, e - r3)
