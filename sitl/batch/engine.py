@@ -33,6 +33,7 @@ from controller.types import AXES
 from ..core import CommandPolicy, divergence_message
 from ..runner import CONTROL_COLUMNS, VEHICLE_COLUMNS, ExitStatus, reference_signal
 from ..spec import ScenarioSpec
+from .compact import take_vehicles
 from .controllers import make_batch_controller
 from .link import STATE_CODES, BatchLink
 from .metrics import MetricAccumulator
@@ -48,6 +49,11 @@ STATUS_NAMES = tuple(s.name.lower() for s in (ExitStatus.COMPLETED, ExitStatus.D
 _COMPLETED, _DIVERGED, _FAULT = 0, 1, 2
 SERIES_COLUMNS = VEHICLE_COLUMNS + CONTROL_COLUMNS
 _REFLY = 1024  # vehicles per batch when flying again those whose verdict needs their stop known
+# The stopped vehicles are dropped from the stepped arrays (sitl.batch.compact) once they are this share of
+# them and at least _COMPACT_MIN: a drop copies the state once, about the cost of a step.
+_COMPACT_SHARE = 0.125
+_COMPACT_MIN = 16
+_LINK_COUNTS = ("state_steps", "down_lost", "up_lost", "too_old")  # the link's per-vehicle counts
 
 
 @dataclass
@@ -144,13 +150,17 @@ def run_batch(
     progress: Callable[[float], None] | None = None,
     verdict: bool = True,
     _stop_rows: np.ndarray | None = None,
+    _compact_min: int | None = None,
 ) -> BatchResult:
     """Run every scenario of ``specs`` as one batch; see the module docstring.
 
     ``policy``: what the vehicle does with late or missing commands (used where a vehicle has a link);
     ``series``: keep every vehicle's time series (memory N x steps x 22 floats: for a few vehicles);
     ``progress(fraction)`` is called about a hundred times; ``verdict=False`` judges nothing (``passed`` all
-    False, ``verdicts`` empty: for flying again runs whose verdict is known, for their time series)."""
+    False, ``verdicts`` empty: for flying again runs whose verdict is known, for their time series).
+    The vehicles that stopped are dropped from the stepped arrays as they accumulate (the metrics and the
+    verdict keep every vehicle); ``_compact_min`` (tests) overrides the least number dropped at once
+    (a huge value: never)."""
     wall0 = time.perf_counter()
     check_batch(specs)
     policy.check()
@@ -182,7 +192,13 @@ def run_batch(
     judge = BatchVerdict(specs, period, n_steps, telemetry=tel_keys if link is None else None,
                          stop_rows=_stop_rows) if verdict else None
     tel_used = sorted(judge.telemetry_columns) if judge is not None else []
-    alive = np.ones(n, dtype=bool)
+    alive = np.ones(n, dtype=bool)  # of the vehicles stepped, ``ids`` (all of them until a drop)
+    alive_all = alive  # of every vehicle (what the metrics and the verdict see)
+    ids: np.ndarray | None = None  # the vehicles stepped, once some were dropped
+    compact_min = _COMPACT_MIN if _compact_min is None else _compact_min
+    if series:
+        compact_min = n + 1  # the series are recorded for every vehicle: nothing is dropped
+    link_counts = {c: getattr(link, c).copy() for c in _LINK_COUNTS} if link is not None else {}
     status = np.zeros(n, dtype=np.int64)
     held_torque = np.zeros((3, n))
     held_sat = np.zeros((3, n), dtype=bool)
@@ -201,9 +217,10 @@ def run_batch(
             x = plant.x
             rpm_now = plant.rpm
             meas = sensor.measure(x, k)
+            m_now = alive.shape[0]  # vehicles stepped
             if link is None:
                 active = alive
-                t_sample = np.full(n, t)
+                t_sample = np.full(m_now, t)
                 ref = ref_table[:, :, k:k + 1]
                 j = None
                 m = meas
@@ -214,14 +231,16 @@ def run_batch(
                 jj = np.where(has, j, 0)
                 ref = np.take(ref_table, jj, axis=2)
                 if ref_wire is not None:
-                    ref = np.where(wire, np.take(ref_wire, jj, axis=2), ref)
+                    ref = np.where(link.wire, np.take(ref_wire, jj, axis=2), ref)
                 t_sample = link.sample_time(jj)
             torque = ctrl.update(t_sample, active, m, ref)
             bad = active & ~np.all(np.isfinite(torque), axis=0)
             if bad.any():
-                status[bad] = _FAULT
+                stopped = bad if ids is None else ids[bad]
+                status[stopped] = _FAULT
                 alive = alive & ~bad
-                acc.finish(bad)
+                alive_all = _without(alive_all, stopped)
+                acc.finish(_mask(n, stopped))
                 active = active & ~bad
             # idle vehicles' rows are not used: mixed as zero torque (feasible, so the saturation policy
             # runs only on the requests of vehicles that update, not on the stale ones of stopped vehicles)
@@ -242,14 +261,20 @@ def run_batch(
                 # logged: the controller's values of the sample whose command is in effect
                 logged_torque, logged_sat = link.cmd_torque, link.cmd_sat
                 if ref_wire is not None:
-                    ref_k = np.where(wire, ref_wire[0, :, k:k + 1], ref_k)
-            acc.add(k, alive, x, ref_k, logged_torque, logged_sat)
+                    ref_k = np.where(link.wire, ref_wire[0, :, k:k + 1], ref_k)
+            x_log = x
+            tel_now = {c: v for c, v in ctrl.telemetry().items() if c in tel_used} if tel_used else {}
+            if ids is not None:  # every vehicle's columns for the metrics and the verdict (stopped: unused)
+                x_log, logged_torque, logged_sat = (_widen(a, ids, n) for a in (x, logged_torque, logged_sat))
+                if ref_k.shape[-1] != 1:
+                    ref_k = _widen(ref_k, ids, n)
+                tel_now = {c: _widen(v, ids, n) for c, v in tel_now.items()}
+            acc.add(k, alive_all, x_log, ref_k, logged_torque, logged_sat)
             if tel_used:
                 assert judge is not None
-                tel_now = ctrl.telemetry()
-                judge.add(k, alive, x, ref_k, logged_torque, logged_sat, {c: tel_now[c] for c in tel_used})
+                judge.add(k, alive_all, x_log, ref_k, logged_torque, logged_sat, tel_now)
             elif judge is not None:
-                judge.add(k, alive, x, ref_k, logged_torque, logged_sat)
+                judge.add(k, alive_all, x_log, ref_k, logged_torque, logged_sat)
             if cols is not None:
                 _record(cols, k, t, x, rpm_now, ref_k, logged_torque, logged_sat, alive)
             plant.advance(period, cmd)
@@ -257,17 +282,32 @@ def run_batch(
             ok = (np.abs(xn[0]) < limit) & (np.abs(xn[1]) < limit) & np.all(np.isfinite(xn[2:]), axis=0)
             div = alive & ~ok
             if div.any():
-                status[div] = _DIVERGED
-                stop_t[div] = t + period
-                stop_rp[:, div] = xn[:2, div]
+                stopped = div if ids is None else ids[div]
+                status[stopped] = _DIVERGED
+                stop_t[stopped] = t + period
+                stop_rp[:, stopped] = xn[:2, div]
                 alive = alive & ~div
-                acc.finish(div)
+                alive_all = _without(alive_all, stopped)
+                acc.finish(_mask(n, stopped))
             k_done = k + 1
             if progress is not None and k % tick == 0:
                 progress(k / n_steps)
             if not alive.any():
                 break
-    acc.finish(alive)
+            dropped = m_now - int(np.count_nonzero(alive))
+            if dropped >= max(compact_min, _COMPACT_SHARE * m_now):
+                keep = np.flatnonzero(alive)
+                if link is not None:
+                    _save_counts(link, link_counts, ids)
+                for part in (plant, sensor, ctrl, mixer, link):
+                    if part is not None:
+                        take_vehicles(part, keep, m_now)
+                ids = keep if ids is None else ids[keep]
+                alive, limit = alive[keep], limit[keep]
+                held_torque, held_sat = held_torque[:, keep], held_sat[:, keep]
+    if link is not None:
+        _save_counts(link, link_counts, ids)
+    acc.finish(alive_all)
     loop_s = time.perf_counter() - loop0
     loop_cpu_s = time.process_time() - cpu0
     if progress is not None:
@@ -289,8 +329,9 @@ def run_batch(
     link_stats: dict[str, np.ndarray] = {}
     if link is not None:
         for name, code in STATE_CODES.items():
-            link_stats[f"{name}_s"] = link.state_steps[code] * period
-        link_stats.update(down_lost=link.down_lost, up_lost=link.up_lost, too_old=link.too_old)
+            link_stats[f"{name}_s"] = link_counts["state_steps"][code] * period
+        link_stats.update(down_lost=link_counts["down_lost"], up_lost=link_counts["up_lost"],
+                          too_old=link_counts["too_old"])
     return BatchResult(specs, status, acc.rows.copy(), metrics, passed, link_stats, cols,
                        time.perf_counter() - wall0, int(k_done) * n, loop_s, loop_cpu_s, verdicts=verdicts,
                        verdict_rules=VERDICT_RULES if judge is not None else "", stop_t_s=stop_t, stop_roll_pitch=stop_rp)
@@ -307,3 +348,33 @@ def _record(cols: dict[str, np.ndarray], k: int, t: float, x: np.ndarray, rpm: n
     values = [np.full(n, t), *x, *rpm, *np.broadcast_to(ref, (3, n)), *torque, *sat]
     for c, v in zip(SERIES_COLUMNS, values):
         cols[c][k] = np.where(alive, v, np.nan)
+
+
+def _mask(n: int, rows: np.ndarray) -> np.ndarray:
+    """``(n,)`` bool: ``rows`` (a mask of all ``n`` vehicles, or indices) set."""
+    if rows.dtype == bool:
+        return rows
+    out = np.zeros(n, dtype=bool)
+    out[rows] = True
+    return out
+
+
+def _without(alive: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """``alive`` with the vehicles ``rows`` (mask or indices) cleared, as a new array."""
+    return alive & ~_mask(alive.shape[0], rows)
+
+
+def _widen(a: np.ndarray, ids: np.ndarray, n: int) -> np.ndarray:
+    """The columns of vehicles ``ids`` of ``a`` ``(..., len(ids))`` as ``(..., n)``; the others zero."""
+    out = np.zeros(a.shape[:-1] + (n,), dtype=a.dtype)
+    out[..., ids] = a
+    return out
+
+
+def _save_counts(link: BatchLink, counts: dict[str, np.ndarray], ids: np.ndarray | None) -> None:
+    """The link's per-vehicle counts of the vehicles stepped (``ids``; None: all) into ``counts``."""
+    for c in _LINK_COUNTS:
+        if ids is None:
+            counts[c] = getattr(link, c).copy()
+        else:
+            counts[c][..., ids] = getattr(link, c)

@@ -208,6 +208,9 @@ class _Direction:
 class BatchLink:
     """Down link, companion sample rule, up link and stale policy of N vehicles; see the module docstring."""
 
+    SHARED = frozenset({"t_us"})  # step times, not per vehicle (sitl.batch.compact)
+    ROW_INDEX = frozenset({"_rows"})
+
     def __init__(self, specs: Sequence[ScenarioSpec], n_steps: int, period_s: float, options: CommandPolicy,
                  hover_rpm: np.ndarray, rotor_min_rpm: np.ndarray):
         options.check()

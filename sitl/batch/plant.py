@@ -66,6 +66,9 @@ class BatchDisturbance:
     window moves forward only.
     """
 
+    VEHICLE_AXIS = {"step_t": 1, "step_sum": 1, "g_start": 0, "g_peak": 1, "_rows": 0}  # (sitl.batch.compact)
+    ROW_INDEX = frozenset({"_rows"})
+
     def __init__(self, specs: Sequence[ScenarioSpec]):
         n = len(specs)
         models = [_disturbance_model(s) for s in specs]

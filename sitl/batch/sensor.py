@@ -46,6 +46,8 @@ def scalar_noise(sensor_seed: int, step: int, std_angle: float, std_rate: float)
 class BatchSensor:
     """Biased, noisy attitude measurement of N vehicles; see the module docstring."""
 
+    SHARED = frozenset({"_slots"})  # not per vehicle (sitl.batch.compact)
+
     def __init__(self, specs: Sequence[ScenarioSpec]):
         n = len(specs)
         self.bias = np.zeros((6, n))
