@@ -38,13 +38,13 @@ def max_feasible_factor(base: Sequence[np.ndarray], delta: Sequence[np.ndarray],
     with np.errstate(divide="ignore", invalid="ignore"):
         for b_i, d_i in zip(base, delta):
             pos = d_i > 0.0
-            neg = d_i < 0.0
-            zero = ~(pos | neg)
-            low = np.where(pos, (lo_tol - b_i) / d_i, (hi_tol - b_i) / d_i)
+            act = pos | (d_i < 0.0)
+            to_lo_tol = (lo_tol - b_i) / d_i  # each quotient once: low and high_tol take the same two
+            to_hi_tol = (hi_tol - b_i) / d_i
+            low = np.where(pos, to_lo_tol, to_hi_tol)
             high = np.where(pos, (hi - b_i) / d_i, (lo - b_i) / d_i)
-            high_tol = np.where(pos, (hi_tol - b_i) / d_i, (lo_tol - b_i) / d_i)
-            ok &= ~(zero & ~((lo_tol <= b_i) & (b_i <= hi_tol)))
-            act = ~zero
+            high_tol = np.where(pos, to_hi_tol, to_lo_tol)
+            ok &= act | ((lo_tol <= b_i) & (b_i <= hi_tol))
             k_lo = np.where(act & (low > k_lo), low, k_lo)
             k_hi = np.where(act & (high < k_hi), high, k_hi)
             k_hi_tol = np.where(act & (high_tol < k_hi_tol), high_tol, k_hi_tol)
@@ -109,7 +109,11 @@ class BatchMixer:
         k_y, ok_y = max_feasible_factor(base, (-y, -y, y, y), lo, hi)
         ky = k_y * y
         w_yaw = np.stack((base[0] - ky, base[1] - ky, base[2] + ky, base[3] + ky))
-        k_rp, ok_rp = max_feasible_factor((e, e, e, e), (r1, -r1, r3, -r3), lo, hi)
-        w_rp = np.stack((e + k_rp * r1, e - k_rp * r1, e + k_rp * r3, e - k_rp * r3))
-        w = np.where(by_rounding, w, np.where(ok_y, w_yaw, np.where(ok_rp, w_rp, w)))
-        return np.minimum(np.maximum(w, lo), hi)
+        out = np.where(by_rounding, w, np.where(ok_y, w_yaw, w))
+        rest = np.flatnonzero(~by_rounding & ~ok_y)  # scaling yaw is not enough: roll and pitch (same numbers)
+        if rest.size:
+            e, r1, r3 = e[rest], r1[rest], r3[rest]
+            k_rp, ok_rp = max_feasible_factor((e, e, e, e), (r1, -r1, r3, -r3), lo[rest], hi[rest])
+            w_rp = np.stack((e + k_rp * r1, e - k_rp * r1, e + k_rp * r3, e - k_rp * r3))
+            out[:, rest] = np.where(ok_rp, w_rp, w[:, rest])
+        return np.minimum(np.maximum(out, lo), hi)
