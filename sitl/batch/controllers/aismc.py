@@ -223,8 +223,14 @@ class BatchAISMC:
         sat = saturated & updated[None, :]
         if not sat.any():
             return
-        idx = np.flatnonzero(sat.any(axis=0))  # the few vehicles that saturated
-        s = sat[:, idx]
+        idx = np.flatnonzero(sat.any(axis=0))
+        if 4 * idx.size > self.n:  # many saturated: whole arrays (the same values, no gather and scatter)
+            self.u = np.where(sat, applied, self.u)  # a new array: update's return value is the caller's
+            self.theta = np.where(sat[None], self.theta - self.last_dtheta, self.theta)
+            self.last_dtheta = np.where(sat[None], 0.0, self.last_dtheta)
+            self.freeze = self.freeze | sat
+            return
+        s = sat[:, idx]  # the few vehicles that saturated
         u = self.u.copy()  # the array update returned is the caller's torque request: not changed here
         u[:, idx] = np.where(s, applied[:, idx], u[:, idx])
         self.u = u
