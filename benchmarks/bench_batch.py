@@ -6,6 +6,11 @@ What is measured, in vehicle-steps per second (one control step of one vehicle =
   reference with AISMC ``robust``, the RK4 plant, and a link of 20 ms latency and 10 % Bernoulli loss
   each way (``scenarios/link/latency-20ms.yaml`` plus the loss); ``loop`` is the step loop alone,
   ``total`` also the set-up (specs, plant, controller, link arrays) and the metrics.
+* ``spread link``: the closed loop with the link of a real study instead (per vehicle, latency uniform in
+  20-80 ms and Bernoulli loss in 5-20 % each way, drawn from seed 2026): many vehicles leave the
+  envelope (the engine stops stepping them) and most of the others saturate their rotors every step
+  (the mixer's saturation policy, AISMC anti-windup), which the uniform 20 ms link never does. Its
+  rate counts, as a study's does, every vehicle over the longest run.
 * ``bare RK4``: :meth:`sitl.batch.plant.BatchPlant.advance` alone on the same N vehicles at hover, the
   limit of the closed loop (the plant is a part of it).
 * ``scalar loop``: :func:`sitl.runner.run_linked` (the in-process loop with the link) on one vehicle.
@@ -58,11 +63,24 @@ def _duration(n: int) -> float:
     return float(min(30.0, max(1.0, round(2e6 / max(n, 1) / 100.0))))
 
 
-def closed_loop(n: int, duration_s: float, first_seed: int = 0) -> dict[str, float]:
+def spread_links(specs: list) -> list:
+    """``specs`` with a study's link: per vehicle latency U(20, 80) ms and loss rate U(5, 20) %, both ways."""
+    rng = np.random.default_rng(2026)
+    out = []
+    for s, latency, rate in zip(specs, rng.uniform(0.02, 0.08, len(specs)), rng.uniform(0.05, 0.20, len(specs))):
+        d = dataclasses.replace(s.link.down, latency_s=float(latency),
+                                loss=dataclasses.replace(s.link.down.loss, rate=float(rate)))
+        out.append(dataclasses.replace(s, link=dataclasses.replace(s.link, down=d, up=d)))
+    return out
+
+
+def closed_loop(n: int, duration_s: float, first_seed: int = 0, spread: bool = False) -> dict[str, float]:
     t0 = time.perf_counter()
     c0 = time.process_time()
     spec = base_spec(duration_s)
     specs = [dataclasses.replace(spec, seed=first_seed + i) for i in range(n)]
+    if spread:
+        specs = spread_links(specs)
     result = run_batch(specs)
     total = time.perf_counter() - t0
     return {"vehicle_steps": float(result.vehicle_steps), "loop_s": result.loop_s, "total_s": total,
@@ -146,12 +164,19 @@ def main(argv: list[str] | None = None) -> int:
               f"{rk4:>11,.0f} {loop_rate / rk4:>9.2f} {loop_rate / scalar_rate:>12.1f}" + "".join(
                   f" | {p['rate']:>9,.0f} {p['cpu_rate']:>10,.0f} {p['cpu_s'] / p['wall_s']:>8.2f} {p['setup_s']:>8.2f}"
                   for p in per_workers.values()), flush=True)
+    n_spread = min(max(args.n), 2000)
+    sp, un = closed_loop(n_spread, 10.0, spread=True), closed_loop(n_spread, 10.0)
+    sp_rate, un_rate = sp["vehicle_steps"] / sp["loop_cpu_s"], un["vehicle_steps"] / un["loop_cpu_s"]
+    print(f"spread link (a study's), N = {n_spread}, 10 s: loop {sp_rate:,.0f} vehicle-steps per CPU-second, "
+          f"{sp['diverged'] / n_spread:.0%} diverged; uniform 20 ms link: {un_rate:,.0f}; ratio {sp_rate / un_rate:.2f}")
     best = max(max(p["rate"] for p in r["workers"].values()) for r in rows)
     best_cpu = max(max(p["cpu_rate"] for p in r["workers"].values()) for r in rows)
     print(f"best end-to-end closed loop: {best:,.0f} vehicle-steps/s (target {TARGET:,} on {os.cpu_count()} CPUs), "
           f"{best_cpu:,.0f} per CPU-second; load average {os.getloadavg()[0]:.1f} at the end")
     if args.json:
-        Path(args.json).write_text(json.dumps({"rows": rows, "load_start": load}, indent=2) + "\n")
+        Path(args.json).write_text(json.dumps({"rows": rows, "load_start": load, "spread": {
+            "n": n_spread, "loop_cpu_rate": sp_rate, "uniform_loop_cpu_rate": un_rate,
+            "diverged": sp["diverged"]}}, indent=2) + "\n")
     return 0
 
 
