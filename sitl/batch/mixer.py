@@ -38,13 +38,13 @@ def max_feasible_factor(base: Sequence[np.ndarray], delta: Sequence[np.ndarray],
     with np.errstate(divide="ignore", invalid="ignore"):
         for b_i, d_i in zip(base, delta):
             pos = d_i > 0.0
-            neg = d_i < 0.0
-            zero = ~(pos | neg)
-            low = np.where(pos, (lo_tol - b_i) / d_i, (hi_tol - b_i) / d_i)
+            act = pos | (d_i < 0.0)
+            to_lo_tol = (lo_tol - b_i) / d_i  # each quotient once: low and high_tol take the same two
+            to_hi_tol = (hi_tol - b_i) / d_i
+            low = np.where(pos, to_lo_tol, to_hi_tol)
             high = np.where(pos, (hi - b_i) / d_i, (lo - b_i) / d_i)
-            high_tol = np.where(pos, (hi_tol - b_i) / d_i, (lo_tol - b_i) / d_i)
-            ok &= ~(zero & ~((lo_tol <= b_i) & (b_i <= hi_tol)))
-            act = ~zero
+            high_tol = np.where(pos, to_hi_tol, to_lo_tol)
+            ok &= act | ((lo_tol <= b_i) & (b_i <= hi_tol))
             k_lo = np.where(act & (low > k_lo), low, k_lo)
             k_hi = np.where(act & (high < k_hi), high, k_hi)
             k_hi_tol = np.where(act & (high_tol < k_hi_tol), high_tol, k_hi_tol)
@@ -88,16 +88,17 @@ class BatchMixer:
             w1, w2, w3, w4 = w
             applied = np.stack((s * (w2 + w3 - w1 - w4), s * (w1 + w3 - w2 - w4), self._d * (w3 + w4 - w1 - w2)))
             return np.sqrt(w), applied, np.zeros((3, w.shape[1]), dtype=bool)
-        w = np.where(feasible, w, self._saturated(a, c, y, e))
+        out = np.flatnonzero(~feasible)  # the saturation policy on those columns only (elementwise: the same numbers)
+        w[:, out] = self._saturated(a[out], c[out], y[out], e[out], out)
         w1, w2, w3, w4 = w
         applied = np.stack((s * (w2 + w3 - w1 - w4), s * (w1 + w3 - w2 - w4), self._d * (w3 + w4 - w1 - w2)))
         sat = np.abs(applied - torque) > _SAT_ABS_NM + _SAT_REL * np.abs(torque)
         sat &= ~feasible[None, :]
         return np.sqrt(w), applied, sat
 
-    def _saturated(self, a: np.ndarray, c: np.ndarray, y: np.ndarray, e: np.ndarray) -> np.ndarray:
-        """Squared speeds ``(4, N)`` by the saturation policy (used where the request is infeasible)."""
-        lo, hi = self._lo, self._hi
+    def _saturated(self, a: np.ndarray, c: np.ndarray, y: np.ndarray, e: np.ndarray, cols: np.ndarray) -> np.ndarray:
+        """Squared speeds ``(4, M)`` by the saturation policy of vehicles ``cols`` (whose request is infeasible)."""
+        lo, hi = self._lo[cols], self._hi[cols]
         r1 = c - a
         r3 = a + c
         base = (e + r1, e - r1, e + r3, e - r3)
@@ -108,7 +109,11 @@ class BatchMixer:
         k_y, ok_y = max_feasible_factor(base, (-y, -y, y, y), lo, hi)
         ky = k_y * y
         w_yaw = np.stack((base[0] - ky, base[1] - ky, base[2] + ky, base[3] + ky))
-        k_rp, ok_rp = max_feasible_factor((e, e, e, e), (r1, -r1, r3, -r3), lo, hi)
-        w_rp = np.stack((e + k_rp * r1, e - k_rp * r1, e + k_rp * r3, e - k_rp * r3))
-        w = np.where(by_rounding, w, np.where(ok_y, w_yaw, np.where(ok_rp, w_rp, w)))
-        return np.minimum(np.maximum(w, lo), hi)
+        out = np.where(by_rounding, w, np.where(ok_y, w_yaw, w))
+        rest = np.flatnonzero(~by_rounding & ~ok_y)  # scaling yaw is not enough: roll and pitch (same numbers)
+        if rest.size:
+            e, r1, r3 = e[rest], r1[rest], r3[rest]
+            k_rp, ok_rp = max_feasible_factor((e, e, e, e), (r1, -r1, r3, -r3), lo[rest], hi[rest])
+            w_rp = np.stack((e + k_rp * r1, e - k_rp * r1, e + k_rp * r3, e - k_rp * r3))
+            out[:, rest] = np.where(ok_rp, w_rp, w[:, rest])
+        return np.minimum(np.maximum(out, lo), hi)
