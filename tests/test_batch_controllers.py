@@ -135,6 +135,7 @@ def closed_loops() -> dict[str, tuple[list, object]]:
     return out
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("label", [_label(*p) for p in PRESETS])
 def test_batched_closed_loop_equals_inprocess_on_the_paper_scenarios(label: str, closed_loops) -> None:
     scalars, batch = closed_loops[label]

@@ -41,6 +41,7 @@ def _specs(names, controller="aismc:robust"):
     return [resolve_spec(LINK_DIR / f"{name}.yaml", controller, None, None) for name in names]
 
 
+@pytest.mark.slow
 @pytest.mark.parametrize("controller", ["aismc:robust", "smc"])
 def test_batched_link_equals_run_linked_on_every_supported_link_scenario(controller: str, counter_linked) -> None:
     specs = _specs(SUPPORTED, controller)
@@ -78,6 +79,7 @@ def test_stale_policy_and_command_age_limit_follow_run_linked(policy: str, count
     assert batch.link["too_old"][1] > 0 and batch.link["fresh_s"][1] == 0.0  # every answer was too old
 
 
+@pytest.mark.slow
 def test_an_ideal_link_is_the_plain_in_process_loop() -> None:
     spec = _specs(["preset-ideal"])[0]
     lossy = _specs(["loss-10pct"])[0]

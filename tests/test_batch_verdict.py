@@ -107,6 +107,7 @@ def test_every_shipped_scenario_gets_the_single_runs_verdict(controller: str) ->
         assert "failed" in outcomes  # pid loses paper scenario 3 (slow recovery): failing cases are compared
 
 
+@pytest.mark.slow
 def test_failing_and_passing_flights_are_both_compared() -> None:
     """pid on paper scenario 3 fails; the robust AISMC there passes: the same criteria decide both."""
     specs = [resolve_spec(ROOT / "paper/scenario3-actuator-fault.yaml", c, None, None) for c in ("pid", "aismc:robust")]
@@ -171,6 +172,7 @@ def test_windows_a_short_run_cuts_away_are_not_applicable() -> None:
     assert "not applicable" in batch.verdicts[0]["verdict_reason"] or not batch.passed[0]
 
 
+@pytest.mark.slow
 def test_linked_vehicles_get_the_scalars_verdict(counter_linked) -> None:  # noqa: F811
     names = ["latency-80ms", "loss-30pct", "outage-0.5s"]
     specs = [resolve_spec(ROOT / "link" / f"{n}.yaml", "aismc:robust", None, None) for n in names]

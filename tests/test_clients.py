@@ -133,7 +133,7 @@ def summary(out: Path, name: str) -> dict:
 # --------------------------------------------------------------------------------------------------
 
 
-@pytest.mark.parametrize("clock", ["lockstep", "realtime"])
+@pytest.mark.parametrize("clock", ["lockstep", pytest.param("realtime", marks=pytest.mark.slow)])
 @pytest.mark.parametrize("order", ["sim_first", "companion_first"])
 def test_mavproxy_routes_the_loop_with_no_allow_list_in_either_start_order(procs, tmp_path, clock, order):
     """MAVProxy between the flight model and the companion, no ``--allow``: its GCS heartbeat never makes it
@@ -165,6 +165,7 @@ def test_mavproxy_routes_the_loop_with_no_allow_list_in_either_start_order(procs
     assert "refusing" not in s.err.read_text()
 
 
+@pytest.mark.slow
 def test_mavproxy_as_ground_station_downloads_the_parameters_and_sees_sys_status(procs, tmp_path):
     """MAVProxy alone: it names no STABILIZE mode, gets the flight model's six parameters (after its FTP
     try is refused at once), sets one (applied at a step boundary, logged as an event) and shows SYS_STATUS."""
@@ -189,6 +190,7 @@ def test_mavproxy_as_ground_station_downloads_the_parameters_and_sees_sys_status
     assert "STABILIZE" not in text.split("Available modes")[0] and "Mode(0x00000080)" in text
 
 
+@pytest.mark.slow
 def test_mavproxy_param_set_changes_a_companion_gain_mid_run(procs, tmp_path):
     """Through the router: MAVProxy fetches the companion's gains (component 191), sets AISMC_K_R, and the
     running controller uses it from the next sample on; the gains record and the controller internals

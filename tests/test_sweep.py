@@ -266,6 +266,7 @@ def test_replay_command_reproduces_the_points_time_series_bit_for_bit(inprocess_
     assert replay.read_bytes() == (Path(row["out_dir"]) / "timeseries.csv").read_bytes()
 
 
+@pytest.mark.slow
 def test_mavlink_grid_with_two_workers_completes_and_replays_bit_for_bit(tmp_path):
     spec = _grid(controllers=("pid", "smc"), transport="mavlink", duration_s=1.0)
     result = run_sweep(spec, tmp_path, workers=2, plots=False)
@@ -299,6 +300,7 @@ def test_invalid_scenario_stops_the_sweep_before_any_point(tmp_path):
         run_sweep(_grid(duration_s=None, overrides={"duration_s": -1.0}), tmp_path)
 
 
+@pytest.mark.slow
 def test_worker_killed_under_its_point_is_recorded_crashed_and_the_others_complete(tmp_path):
     spec = _grid(axes=(), controllers=("pid",), seeds=(0, 1, 2, 3))
     result = run_sweep(spec, tmp_path, workers=2, plots=False, point_fn=_exit_on_seed_1)
@@ -308,6 +310,7 @@ def test_worker_killed_under_its_point_is_recorded_crashed_and_the_others_comple
     assert "worker process died while running this point" in reason and "exit status 7" in reason
 
 
+@pytest.mark.slow
 def test_point_over_its_timeout_is_recorded_timeout(tmp_path):
     # In-process, the run notices its own timeout: a 1 h scenario with 0.5 s allowed.
     spec = _grid(axes=(("duration_s", (1.0, 3600.0)),), controllers=("pid",), duration_s=None,

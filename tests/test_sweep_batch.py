@@ -41,6 +41,7 @@ def both(tmp_path_factory):
     return scalar, batched
 
 
+@pytest.mark.slow
 def test_a_batched_sweep_gives_the_scalar_sweeps_rows(both) -> None:
     scalar, batched = both
     assert len(scalar.rows) == len(batched.rows) == 48
