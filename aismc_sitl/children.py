@@ -140,8 +140,13 @@ def _child_main(argv: list[str], main: Main, stdout_fd: int, stderr_fd: int, env
         sys.stdin = open(0, closefd=False)
         sys.stdout = io.TextIOWrapper(io.FileIO(1, "w", closefd=False), line_buffering=True)
         sys.stderr = io.TextIOWrapper(io.FileIO(2, "w", closefd=False), line_buffering=True, write_through=True)
-        signal.signal(signal.SIGINT, signal.default_int_handler)
-        signal.signal(signal.SIGTERM, signal.SIG_DFL)
+        # As an exec'd child gets them: a handled signal back at its default, an ignored one left ignored
+        # (a launcher started in the background by a shell without job control ignores SIGINT; a forked
+        # child dying of a group's SIGINT that the launcher ignores would be reported as a crash).
+        if signal.getsignal(signal.SIGINT) is not signal.SIG_IGN:
+            signal.signal(signal.SIGINT, signal.default_int_handler)
+        if signal.getsignal(signal.SIGTERM) is not signal.SIG_IGN:
+            signal.signal(signal.SIGTERM, signal.SIG_DFL)
         signal.set_wakeup_fd(-1)
         signal.pthread_sigmask(signal.SIG_SETMASK, mask)  # a stop held since the fork is acted on now
         prctl(PR_SET_NAME, f"aismc-{argv[0]}".encode()[:15])  # what ps, top and pgrep show

@@ -102,6 +102,7 @@ class Logs:
             self.out_dir.mkdir(parents=True, exist_ok=True)
             self._csv = open(self.files["vehicle_csv"], "w", encoding="ascii")
             self._csv.write(",".join(SERVER_COLUMNS) + "\n")
+            self._csv.flush()  # the header on disk at once: a kill at start-up leaves a readable, empty log
             self._events = open(self.files["events"], "w", encoding="utf-8")
 
     @property

@@ -30,7 +30,7 @@ class VehicleParams:
     drag_coeff_nm_per_rpm2: float  # d
     rotor_min_rpm: float
     rotor_max_rpm: float
-    motor_time_constant_s: float | None  # first-order rotor lag; None = ideal rotors
+    motor_time_constant_s: float | None = None  # first-order rotor lag; None (or absent from the file) = ideal rotors
     gravity_m_s2: float = 9.81
 
     @property

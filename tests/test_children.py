@@ -102,3 +102,26 @@ def test_no_child_outlives_a_killed_launcher(tmp_path, spawn):
     text = (out / "vehicle.csv").read_text()
     assert text.endswith("\n")
     assert json.loads((out / "companion_summary.json").read_text())["exit"] == "terminated"
+
+
+_DISPOSITION = r"""
+import json, os, signal, sys
+from aismc_sitl.children import ForkedProcess
+signal.signal(signal.SIGINT, signal.SIG_IGN if sys.argv[1] == "ignored" else signal.default_int_handler)
+def main(argv):
+    h = signal.getsignal(signal.SIGINT)
+    print(json.dumps({"sigint": "ignored" if h is signal.SIG_IGN else "default" if h is signal.default_int_handler else repr(h)}))
+    return 0
+p = ForkedProcess(["probe"], main, 2, dict(os.environ))
+print(p.stdout.read().decode().strip())
+"""
+
+
+@pytest.mark.skipif(not hasattr(os, "fork"), reason="fork")
+@pytest.mark.parametrize("launcher", ["ignored", "default"])
+def test_a_forked_child_keeps_sigint_as_an_execd_one_would(launcher):
+    """An ignored SIGINT stays ignored in a forked child (a background launcher's children do not die of a
+    group SIGINT their launcher ignores); a handled one is back at Python's default."""
+    out = subprocess.run([sys.executable, "-c", _DISPOSITION, launcher], capture_output=True, text=True, timeout=60,
+                         cwd=ROOT, check=True)
+    assert json.loads(out.stdout.strip().splitlines()[-1]) == {"sigint": launcher}

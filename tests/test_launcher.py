@@ -148,6 +148,12 @@ def _children_of(out: Path) -> list[int]:
     return alive
 
 
+def _default_sigint() -> None:
+    """SIGINT at its default in the launcher-to-be, as in a terminal's foreground job: a test run started in
+    the background by a shell without job control inherits SIGINT ignored, which the launcher leaves so."""
+    signal.signal(signal.SIGINT, signal.SIG_DFL)
+
+
 def test_ctrl_c_stops_both_children_and_keeps_the_logs(tmp_path):
     """Ctrl-C at a terminal sends SIGINT to the whole foreground process group: launcher and children."""
     out = tmp_path / "run"
@@ -155,6 +161,7 @@ def test_ctrl_c_stops_both_children_and_keeps_the_logs(tmp_path):
         [sys.executable, "-m", "aismc_sitl.cli", "run", str(QUICK), "--transport", "mavlink", "--clock", "realtime",
          "--out", str(out), "--quiet"],
         stdout=subprocess.PIPE, stderr=subprocess.PIPE, text=True, start_new_session=True,
+        preexec_fn=_default_sigint,
     )
     deadline = time.monotonic() + 30
     rows = 0

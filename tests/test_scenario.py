@@ -687,3 +687,16 @@ def test_a_key_with_a_line_break_is_named_on_one_line(tmp_path: Path) -> None:
     with pytest.raises(ScenarioError) as info:
         load_scenario(source)
     assert info.value.path == "a\nb\x00" and str(info.value).startswith(f"{source}: a\\nb\\x00: unknown scenario key")
+
+
+def test_a_vehicle_file_without_the_optional_rotor_lag_has_ideal_rotors() -> None:
+    """``motor_time_constant`` is optional (ideal rotors); found by the vehicle-file fuzzer, which deleted it."""
+    import yaml
+
+    from sitl.vehicle import vehicle_from_mapping
+
+    data = yaml.safe_load((Path(__file__).resolve().parents[1] / "scenarios" / "vehicles" / "paper-quad.yaml").read_text())
+    data.pop("motor_time_constant", None)
+    data.pop("gravity", None)
+    vehicle = vehicle_from_mapping(data, "paper-quad.yaml")
+    assert vehicle.motor_time_constant_s is None and vehicle.gravity_m_s2 == 9.81
