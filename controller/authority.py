@@ -23,6 +23,7 @@ Definitions (squared speeds ``w_i^2`` in rpm^2, each in ``[w_min^2, w_max^2]``):
 
 from __future__ import annotations
 
+import functools
 import math
 from typing import NamedTuple
 
@@ -135,8 +136,18 @@ def max_single_rotor_loss(
 
     The drag loss is ``drag_fraction`` times the thrust loss (1.0: both scale together, the paper's fault).
     Found by bisection on the closed-form hover speeds of :func:`hover_speeds_sq` (the feasible losses are
-    an interval starting at 0).
+    an interval starting at 0); a pure function of its numbers, so it is remembered (every run builds its
+    controller's :class:`VehicleInfo`, and a sweep builds thousands for the same vehicle).
     """
+    return _max_single_rotor_loss(mixer.arm_length_m, mixer.thrust_coeff_n_per_rpm2, mixer.drag_coeff_nm_per_rpm2,
+                                  mixer.rotor_min_rpm, mixer.rotor_max_rpm, thrust_n, rotor, drag_fraction, tol)
+
+
+@functools.lru_cache(maxsize=1024)
+def _max_single_rotor_loss(arm_length_m: float, thrust_coeff: float, drag_coeff: float, rotor_min_rpm: float,
+                           rotor_max_rpm: float, thrust_n: float, rotor: int, drag_fraction: float,
+                           tol: float) -> float:
+    mixer = Mixer(arm_length_m, thrust_coeff, drag_coeff, rotor_min_rpm, rotor_max_rpm)
     lo_sq, hi_sq = mixer.rotor_min_rpm ** 2, mixer.rotor_max_rpm ** 2
 
     def feasible(loss: float) -> bool:

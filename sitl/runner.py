@@ -242,7 +242,7 @@ def run_inprocess(
         progress(1.0)
     data = source.data()
     wall = time.perf_counter() - wall0
-    summary = build_summary(spec, data, core.status, core.message, wall_time_s=wall,
+    summary = build_summary(spec, data, core.status, core.message, source.controller, wall_time_s=wall,
                             transport="inprocess" + ("+wire" if wire_rounding else ""))
     return RunResult(spec, source.logged + LINK_COLUMNS, data, summary, core.status, core.message)
 
@@ -265,6 +265,7 @@ class _IdealStack:
     def __init__(self, spec: ScenarioSpec, core: StepCore, wire_rounding: bool):
         stack = build_control_stack(spec)
         self.core = core
+        self.controller = stack.controller
         self.step = stack.step
         self.telemetry_values = _telemetry_values(stack.controller)
         self.logged = VEHICLE_COLUMNS + CONTROL_COLUMNS + tuple(stack.telemetry())
@@ -348,9 +349,11 @@ def build_summary(
     data: Mapping[str, np.ndarray],
     status: ExitStatus,
     message: str,
+    controller: Any = None,
     **extra: Any,
 ) -> dict[str, Any]:
-    """``summary.json`` content: identification of the run, the metrics and how it ended."""
+    """``summary.json`` content: identification of the run, the metrics and how it ended. ``controller``:
+    the run's controller, if this process has it (its derived values are recorded; else one is built)."""
     completed = status is ExitStatus.COMPLETED
     metrics = {**summarize(data, not completed), **judge(spec, data, completed)}
     n = len(data["t"])
@@ -373,7 +376,9 @@ def build_summary(
         },
     }
     # "gains" has 'auto' where the controller derives a value from the vehicle and the sensor: record it.
-    derived = getattr(build_control_stack(spec).controller, "derived", None)
+    if controller is None:
+        controller = build_control_stack(spec).controller
+    derived = getattr(controller, "derived", None)
     if derived:
         summary["controller_derived"] = derived
     final = {k: float(v[-1]) for k, v in data.items() if k.startswith("theta") and n}
@@ -437,8 +442,8 @@ def run_linked(
         progress(1.0)
     data = columns_from_flat(source.columns, source.log)
     wall = time.perf_counter() - wall0
-    summary = build_summary(spec, fill_for_metrics(data), core.status, core.message, wall_time_s=wall,
-                            transport="inprocess+link")
+    summary = build_summary(spec, fill_for_metrics(data), core.status, core.message, source.stack.controller,
+                            wall_time_s=wall, transport="inprocess+link")
     summary["link"] = {
         "mode": "sim_time",
         "down": direction_summary(down, link.down, "ATTITUDE"),
