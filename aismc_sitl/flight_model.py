@@ -36,7 +36,7 @@ from .flight_logs import (
     AGE_COL, SERVER_COLUMNS, UP_TYPE, CsvColumns, Logs, TlogClock, lateness_stats, link_summary, quantiles, send_frames,
 )
 from .signals import StopSignals
-from .sim_clocks import MAX_WAIT_SLICE_S, Freerun, Lockstep, Realtime
+from .sim_clocks import MAX_WAIT_SLICE_S, POLL_BURST, Freerun, Lockstep, Realtime
 from .vehicle_services import VehicleServices
 from mavlink_bridge.wire import (
     AUTOPILOT_COMPONENT,
@@ -436,7 +436,7 @@ class _Server:
             if now >= self._hb_wall_next:
                 self._heartbeat(_MAV_STATE_STANDBY)
             if ep.wait(min(deadline, self._hb_wall_next, now + MAX_WAIT_SLICE_S) - now):  # a signal: soon
-                self._handle(ep.poll(True))
+                self._handle(ep.poll(True, POLL_BURST))
 
     def run(self, ready: Callable[[dict], object] | None,
             progress: Callable[[float, int], object] | None = None) -> ServerResult:

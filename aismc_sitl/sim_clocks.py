@@ -22,6 +22,9 @@ from typing import Any
 __all__ = ["Freerun", "Realtime", "Lockstep", "MAX_WAIT_SLICE_S"]
 
 MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
+# Most datagrams read in one go: a sender that keeps the socket full (a flood) must not hold a wait inside
+# one read forever, past its heartbeats, its deadline and the peer it is waiting for.
+POLL_BURST = 256
 _MAV_STATE_ACTIVE = 4
 
 
@@ -70,7 +73,7 @@ class Realtime(Freerun):
             if now >= s._hb_wall_next:
                 s._heartbeat(_MAV_STATE_ACTIVE)
             if ep.wait(min(left, MAX_WAIT_SLICE_S)):
-                self._handle(ep.poll(True))
+                self._handle(ep.poll(True, POLL_BURST))
             if s.signal is not None:
                 return True
 
@@ -122,7 +125,7 @@ class Lockstep(Freerun):
         left = timeout_s
         while True:
             if ep.wait(left if left < MAX_WAIT_SLICE_S else MAX_WAIT_SLICE_S):
-                self._handle(ep.poll(True))  # readable: read at once
+                self._handle(ep.poll(True, POLL_BURST))  # readable: read at once
                 if s.matched:
                     return
             if s.signal is not None:
