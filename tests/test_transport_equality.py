@@ -14,11 +14,12 @@ import numpy as np
 import pytest
 
 from aismc_sitl import run_scenario
+from aismc_sitl.compare import DEFAULT_CONTROLLERS
 from sitl.runner import resolve_spec, run_inprocess
 
 ROOT = Path(__file__).resolve().parents[1]
 LINK_SCENARIOS = sorted((ROOT / "scenarios" / "link").glob("*.yaml"))
-CONTROLLERS = ("aismc:paper", "aismc:robust", "pid", "px4", "smc", "smc_bl", "stsmc")
+CONTROLLERS = DEFAULT_CONTROLLERS  # every controller and preset that compare flies
 DURATION_S = 2.0
 # Outages start later than DURATION_S in their scenarios: moved into the short run, so they act.
 OVERRIDES = {"outage-0.5s": {"link.both.outages": [{"t_start_s": 0.5, "t_end_s": 1.0}]}}
