@@ -8,6 +8,9 @@ Two ratios measured in one run, interleaved so that a change of machine load hit
   ``--repeats`` runs each (issue: per-step cost within 5 %).
 * ``link``: in each tree, the same scenario with a link emulated in simulated time (20 ms each way,
   10 % loss) against no link (issue: at most 15 % more per step).
+* ``--breakdown``: where the link's cost goes, in this tree: the ideal run with the wire rounding alone
+  (``run_inprocess(wire_rounding=True)``), 10 % loss with no latency (almost the ideal flight: the cost
+  is the link's machinery), and 20 ms with no loss.
 * ``mavlink``: the lockstep MAVLink loop of the same scenario (flight model and companion, UDP loopback)
   in each tree: the flight model's step loop alone (``loop_wall_s`` of ``vehicle_summary.json``) per step.
 
@@ -33,9 +36,10 @@ import json, sys, time
 sys.path.insert(0, {tree!r})
 from sitl.runner import resolve_spec, run_inprocess
 spec = resolve_spec({scenario!r}, {controller!r}, None, {overrides!r})
-run_inprocess(spec)  # warm-up: imports, caches
+kw = {{"wire_rounding": True}} if {wire!r} else {{}}
+run_inprocess(spec, **kw)  # warm-up: imports, caches
 t0, c0 = time.perf_counter(), time.process_time()
-res = run_inprocess(spec)
+res = run_inprocess(spec, **kw)
 wall, cpu = time.perf_counter() - t0, time.process_time() - c0
 print(json.dumps({{"wall_s": wall, "cpu_s": cpu, "steps": len(res.data["t"])}}))
 """
@@ -54,14 +58,15 @@ print(json.dumps({{"wall_s": v["loop_wall_s"], "steps": v["steps"]}}))
 """
 
 
-def _one(tree: Path, controller: str, overrides: dict | None) -> tuple[float, float]:
+def _one(tree: Path, controller: str, overrides: dict | None, wire: bool = False) -> tuple[float, float]:
     """Wall and CPU seconds per step of one run in a fresh interpreter with ``tree`` first on the path: in
     process, or (``overrides`` None) the MAVLink loop's flight-model step loop (wall only: CPU is NaN). On a
     shared machine the CPU time is the steadier of the two (it leaves out the waits for a core)."""
     if overrides is None:
         code = _MAVLINK.format(tree=str(tree), scenario=str(SCENARIO), controller=controller)
     else:
-        code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides)
+        code = _SNIPPET.format(tree=str(tree), scenario=str(SCENARIO), controller=controller, overrides=overrides,
+                               wire=wire)
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True, check=True, cwd=tree)
     d = json.loads(out.stdout.strip().splitlines()[-1])
     return d["wall_s"] / d["steps"], d.get("cpu_s", float("nan")) / d["steps"]
@@ -73,11 +78,16 @@ def main(argv: list[str] | None = None) -> int:
     p.add_argument("--controller", default="aismc")
     p.add_argument("--repeats", type=int, default=7)
     p.add_argument("--no-mavlink", action="store_true", help="in process only (skip the MAVLink loop)")
+    p.add_argument("--breakdown", action="store_true", help="also: wire rounding alone, loss alone, latency alone")
     args = p.parse_args(argv)
     if args.repeats < 1:
         p.error(f"--repeats must be >= 1, got {args.repeats}")
     link = {"link.both.latency_s": 0.02, "link.both.loss": {"kind": "bernoulli", "rate": 0.1}}
-    cases: dict[str, tuple[Path, dict | None]] = {"new": (REPO, {}), "new+link": (REPO, link)}
+    cases: dict[str, tuple[Path, dict | None] | tuple[Path, dict, bool]] = {"new": (REPO, {}), "new+link": (REPO, link)}
+    if args.breakdown:
+        cases["new+wire"] = (REPO, {}, True)
+        cases["new+loss"] = (REPO, {"link.both.loss": {"kind": "bernoulli", "rate": 0.1}})
+        cases["new+latency"] = (REPO, {"link.both.latency_s": 0.02})
     if not args.no_mavlink:
         cases["new mavlink"] = (REPO, None)
     if args.old is not None:
@@ -88,8 +98,8 @@ def main(argv: list[str] | None = None) -> int:
     best = {name: float("inf") for name in cases}
     cpu = {name: float("inf") for name in cases}
     for _ in range(args.repeats):
-        for name, (tree, overrides) in cases.items():
-            w, c = _one(tree, args.controller, overrides)
+        for name, case in cases.items():
+            w, c = _one(case[0], args.controller, case[1], *case[2:])
             best[name] = min(best[name], w)
             if c == c:  # not NaN
                 cpu[name] = min(cpu[name], c)
@@ -105,6 +115,9 @@ def main(argv: list[str] | None = None) -> int:
         print(f"link / no link   {best['old+link'] / best['old']:.3f} wall, {cpu['old+link'] / cpu['old']:.3f} CPU   (old)")
     print(f"link / no link   {best['new+link'] / best['new']:.3f} wall, {cpu['new+link'] / cpu['new']:.3f} CPU"
           + ("   (new)" if "old" in best else ""))
+    for name in ("new+wire", "new+loss", "new+latency"):
+        if name in best:
+            print(f"{name[4:]:7s}/ ideal   {cpu[name] / cpu['new']:.3f} CPU   (new)")
     return 0
 
 
