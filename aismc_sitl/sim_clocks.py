@@ -19,7 +19,7 @@ import os
 import time
 from typing import Any
 
-__all__ = ["Freerun", "Realtime", "Lockstep", "MAX_WAIT_SLICE_S"]
+__all__ = ["Freerun", "Realtime", "Lockstep", "MAX_WAIT_SLICE_S", "POLL_BURST"]
 
 MAX_WAIT_SLICE_S = 0.1  # longest single block, so a signal or a due heartbeat is handled promptly
 # Most datagrams read in one go: a sender that keeps the socket full (a flood) must not hold a wait inside
